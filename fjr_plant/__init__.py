@@ -1,0 +1,1 @@
+"""fjr_plant: ROS-free model and simulator of a constrained flexible-joint robot."""
