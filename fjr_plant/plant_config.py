@@ -1,0 +1,176 @@
+"""The plant's parameter schema and the factory that builds a simulator from it.
+
+Used by the plant node (``ros2 run fjr plant``) and by the offline closed loop
+(``fjr-sim``), so both read the same ``config/*.yaml`` with the same checks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constraint import LineConstraint, Partition, make_constraint
+from .model import FlexibleJointRobot
+from .params import Param, ParameterError, Schema
+from .simulator import Simulator
+
+__all__ = ["PLANT_SCHEMA", "Plant", "build_plant", "SAFE_TORQUE_DOC"]
+
+SAFE_TORQUE_DOC = (
+    "Safe torque (applied before the first valid command, after a refused command until a "
+    "valid one arrives, and on a lockstep timeout): 'brake' = K(q_m − q) − b q̇_m, which "
+    "cancels the spring on the rotor and brakes it (J_m q̈_m = −b q̇_m), as a motor brake "
+    "would; 'zero' = no torque (the arm goes limp)."
+)
+
+
+def _check_plant(v: dict) -> None:
+    n = len(v["joint_names"])
+    if len(set(v["joint_names"]) | set(v["rotor_joint_names"])) != 2 * n:
+        raise ParameterError("parameter 'rotor_joint_names': joint and rotor names must all be distinct")
+    dep = v["constraint.dependent_joints"]
+    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
+        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct joint "
+                             f"indices in [0, {n}) and fewer than the {n} joints")
+    m = make_constraint(v["constraint.kind"]).m
+    if len(dep) != m:
+        raise ParameterError(f"parameter 'constraint.dependent_joints': a '{v['constraint.kind']}' "
+                             f"constraint has {m} row(s), so {m} dependent joint(s), got {len(dep)}")
+    for name in ("initial.contact_force",):
+        if len(v[name]) != m:
+            raise ParameterError(f"parameter '{name}': needs {m} entries (one per constraint row)")
+    if len(v["initial.independent_velocities"]) != n - m:
+        raise ParameterError(f"parameter 'initial.independent_velocities': needs {n - m} entries "
+                             "(one per independent joint)")
+
+
+def _vec(name, default, desc, unit="", lo=None, hi=None, length="joint_names"):
+    return Param(name, "double[]", default, desc, min=lo, max=hi, length=length, unit=unit)
+
+
+PLANT_SCHEMA = Schema("plant", [
+    Param("joint_names", "string[]", ["shoulder", "elbow"],
+          "Link joint names, base to tip; their number n is the number of links (1–4 tested).",
+          min_length=2),
+    Param("rotor_joint_names", "string[]", ["shoulder_rotor", "elbow_rotor"],
+          "Rotor (motor-side) joint names, in the same order.", length="joint_names"),
+    _vec("link_lengths", [1.0, 1.0], "Link lengths a_i.", "m", 1e-3, 100.0),
+    _vec("link_masses", [1.0, 1.0], "True point masses m_i at the link tips (φ).", "kg", 1e-3, 1e4),
+    Param("gravity", "double", 9.8, "Gravity along −y of the base frame.", min=0.0, max=100.0, unit="m/s²"),
+    _vec("joint_stiffness", [20.0, 20.0], "Joint stiffness K = diag(k_i).", "N·m/rad", 1e-3, 1e7),
+    _vec("rotor_inertia", [0.5, 0.5], "Rotor inertia J_m = diag(j_i), reflected to the link side.", "kg·m²",
+         1e-6, 1e4),
+    Param("constraint.kind", "string", "line", "Constraint shape.", choices=("line",)),
+    Param("constraint.normal_angle", "double", 0.0,
+          "Line: angle θ of the unit normal n = (cos θ, sin θ) pointing into the surface "
+          "(0 = the paper's wall x = offset).", min=-math.pi, max=math.pi, unit="rad"),
+    Param("constraint.offset", "double", 1.0, "Line: offset d of n·x = d.", min=-100.0, max=100.0, unit="m"),
+    Param("constraint.dependent_joints", "int[]", [1],
+          "Indices (0-based, ordinary order) of the dependent joints q1 = Ω(q2); "
+          "the paper's demo: the elbow.", min=0, max=7),
+    _vec("initial.joint_positions", [0.5, 1.0],
+         "Initial joint angles; the dependent entries are only the Newton guess for q1 = Ω(q2) "
+         "(paper: shoulder 0.5; guess 1.0 picks the elbow-up solution 0.948).", "rad", -10.0, 10.0),
+    Param("initial.independent_velocities", "double[]", [0.0], "Initial q̇2 (q̇1 follows: q̇ = J q̇2).",
+          min=-100.0, max=100.0, unit="rad/s"),
+    Param("initial.rotor", "string", "static",
+          "Rotor initial state: 'static' = at rest, deflected so the arm is in equilibrium pressing "
+          "with initial.contact_force; 'explicit' = initial.rotor_positions/velocities.",
+          choices=("static", "explicit")),
+    Param("initial.contact_force", "double[]", [5.0], "λ(0) for initial.rotor = static.", min=-1e4, max=1e4,
+          unit="N"),
+    _vec("initial.rotor_positions", [0.0, 0.0], "q_m(0) for initial.rotor = explicit.", "rad", -100.0, 100.0),
+    _vec("initial.rotor_velocities", [0.0, 0.0], "q̇_m(0) for initial.rotor = explicit.", "rad/s", -1e3, 1e3),
+    _vec("disturbance.offset", [0.0, 0.0], "τ_d constant part.", "N·m", -1e4, 1e4),
+    _vec("disturbance.amplitude", [0.0, 0.0], "τ_d sinusoid amplitude.", "N·m", 0.0, 1e4),
+    _vec("disturbance.frequency_hz", [0.0, 0.0], "τ_d sinusoid frequency.", "Hz", 0.0, 1e3),
+    _vec("disturbance.phase", [0.0, 0.0], "τ_d sinusoid phase.", "rad", -10.0, 10.0),
+    Param("rate_hz", "double", 1000.0, "State publish rate = control period of the zero-order hold.",
+          min=1.0, max=10000.0, unit="Hz"),
+    Param("substeps", "int", 4, "RK4 sub-steps per period.", min=1, max=10000),
+    Param("timing_mode", "string", "realtime",
+          "'realtime': wall-clock timer, latest command applied. 'lockstep': publish /clock, advance "
+          "one period per answered state (bit-for-bit repeatable).", choices=("realtime", "lockstep")),
+    Param("lockstep_timeout_s", "double", 0.5,
+          "Lockstep: wall time to wait for the answer to a state before advancing on the safe torque.",
+          min=1e-3, max=60.0, unit="s"),
+    Param("start_after_subscribers", "int", 1,
+          "Lockstep: wait until joint_states has this many subscribers before publishing the first state.",
+          min=0, max=100),
+    Param("duration_s", "double", 0.0, "Stop (exit 0) after this much simulated time; 0 = run forever.",
+          min=0.0, max=1e7, unit="s"),
+    Param("safe_torque", "string", "brake", SAFE_TORQUE_DOC, choices=("brake", "zero")),
+    Param("brake_damping", "double", 5.0, "b of the 'brake' safe torque.", min=0.0, max=1e6, unit="N·m·s/rad"),
+    Param("frame_id", "string", "base", "Frame of the contact wrench and the joint states' header."),
+    Param("max_abs_torque", "double", 1e6,
+          "Commands with any |τ_i| above this are refused as implausible (not clipped).", min=0.0, unit="N·m"),
+], checks=[_check_plant])
+
+
+@dataclass
+class Plant:
+    """A built plant: symbolic robot, partition, simulator, and the values used."""
+
+    values: dict
+    robot: FlexibleJointRobot
+    partition: Partition
+    sim: Simulator
+
+    @property
+    def n(self) -> int:
+        return self.robot.n
+
+    def safe_torque(self) -> np.ndarray:
+        n = self.n
+        x = self.sim.x
+        if self.values["safe_torque"] == "zero":
+            return np.zeros(n)
+        K = np.asarray(self.values["joint_stiffness"])
+        return K * (x[2 * n:3 * n] - x[:n]) - self.values["brake_damping"] * x[3 * n:]
+
+
+def model_parameters(v: dict, robot: FlexibleJointRobot, *, masses=None, stiffness=None,
+                     rotor_inertia=None) -> np.ndarray:
+    """Flat p vector (model.ParamLayout) from schema values (overrides for estimates)."""
+    c = [v["constraint.normal_angle"], v["constraint.offset"]]
+    return robot.layout.pack(v["link_lengths"], v["gravity"],
+                             v["link_masses"] if masses is None else masses,
+                             v["joint_stiffness"] if stiffness is None else stiffness,
+                             v["rotor_inertia"] if rotor_inertia is None else rotor_inertia, c)
+
+
+def build_plant(v: dict, *, compiled: bool | None = None) -> Plant:
+    """Validated values (PLANT_SCHEMA.validate) → a simulator at its initial state."""
+    n = len(v["joint_names"])
+    constraint = make_constraint(v["constraint.kind"])
+    robot = FlexibleJointRobot(n, constraint)
+    part = Partition(n, v["constraint.dependent_joints"])
+    p = model_parameters(v, robot)
+    f = np.asarray(v["disturbance.frequency_hz"])
+    dist = np.concatenate([v["disturbance.offset"], v["disturbance.amplitude"], 2 * math.pi * f,
+                           v["disturbance.phase"]])
+    sim = Simulator(robot, p, dt=1.0 / v["rate_hz"], substeps=v["substeps"], disturbance=dist,
+                    compiled=compiled)
+    q0 = np.asarray(v["initial.joint_positions"], float)
+    try:
+        q0 = sim.solve_dependent(q0, part.dependent)
+    except ValueError as e:
+        raise ParameterError(f"parameter 'initial.joint_positions': {e}") from None
+    if v["initial.rotor"] == "static":
+        qm0 = sim.static_rotor_angles(q0, v["initial.contact_force"])
+        qmd0 = np.zeros(n)
+    else:
+        qm0 = np.asarray(v["initial.rotor_positions"], float)
+        qmd0 = np.asarray(v["initial.rotor_velocities"], float)
+    sim.reset(q0, v["initial.independent_velocities"], qm0, qmd0, part.dependent)
+    return Plant(v, robot, part, sim)
+
+
+def line_params(v: dict) -> np.ndarray:
+    return np.array([v["constraint.normal_angle"], v["constraint.offset"]])
+
+
+# keep LineConstraint importable from here for callers that map wrench → λ
+__all__ += ["model_parameters", "line_params", "LineConstraint"]
