@@ -1,0 +1,36 @@
+# State of the smooth sliding-mode backstepping controller, for a person tuning it.
+# Paper notation (control_law.md): e_p = q2d - q2, lambda_tilde = lambda_d - lambda,
+# s = [e_lambda; e_p_dot + Lambda e_p], z1_tilde = z1d - z1, z2_tilde = z2d - z1_dot.
+uint8 STATUS_OK = 0
+uint8 STATUS_WAITING = 1
+uint8 STATUS_REFUSED = 2
+uint8 STATUS_STALE = 3
+uint8 STATUS_SATURATED = 4
+
+std_msgs/Header header
+# stamp of the joint state this command answered
+builtin_interfaces/Time state_stamp
+uint8 status
+
+float64[] q2d
+float64[] e_p
+float64[] e_p_dot
+float64[] lambda_d
+float64[] lambda_measured
+float64[] lambda_tilde
+float64[] e_lambda
+float64[] s
+float64[] z1_tilde
+float64[] z2_tilde
+# robust gain rho(t) = u + v_rho t (capped)
+float64 rho
+# composite Lyapunov function V3 (control_law.md §6 weighting)
+float64 v3
+# law output before limits, and the torque actually commanded (N*m), rotor order
+float64[] tau_raw
+float64[] tau
+# wall time spent computing this command (s)
+float64 compute_time_s
+uint64 refused_states
+uint64 stale_events
+uint64 deadline_misses
