@@ -35,6 +35,10 @@ PIP_VERSION ?= 26.3
 # warnings about them so the output stays readable. pipefail keeps pip's exit status.
 PIP_QUIET := 2>&1 | { grep -v "^WARNING: Location 'file://.*' is ignored" || true; }
 
+# colcon warns that the venv on AMENT_PREFIX_PATH has no local_setup.* (expected: it is a
+# pip venv, not a colcon install); drop that one line.
+COLCON_QUIET := 2>&1 | { grep --line-buffered -v "in the environment variable AMENT_PREFIX_PATH doesn't contain any 'local_setup" || true; }
+
 PYTEST_OPTS ?= -q -p no:cacheprovider --timeout=300
 
 .PHONY: venv fix build test clean distclean
@@ -69,8 +73,8 @@ $(BUILD_STAMP): $(FIX_STAMP) $(BUILD_SRC)
 	    --build-base $(ROOT)/build --install-base $(ROOT)/install \
 	    --event-handlers status- \
 	    --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE=$(VPY) -Wno-dev \
-	  || { echo "colcon build failed; see log/latest_build/fjr/stdout_stderr.log:"; \
-	       tail -n 40 $(ROOT)/log/latest_build/fjr/stdout_stderr.log 2>/dev/null; exit 1; }
+	    $(COLCON_QUIET) \
+	  || { echo "colcon build failed: full log in log/latest_build/fjr/"; exit 1; }
 	@touch $@
 
 # pytest exits 5 when it collects no test: that is a failure here as well, since the
