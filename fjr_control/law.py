@@ -1,0 +1,137 @@
+"""The paper's three-step smooth sliding-mode backstepping law as one generated function.
+
+``build_law_function`` assembles steps 1–3 (step1.py, step2.py, step3.py) on one
+CasADi SX graph with inputs
+
+    X = (q, q̇2, q_m, q̇_m, λ, e_λ)   (reduced.py),  t,  θ (layout.py),  p0 (nominal model)
+
+and generates C for it once (fjr_plant.codegen). N0 and w0 are exact Lie
+derivatives by forward-mode AD on that graph; there is no graph building, no finite
+difference and no allocation per call. Joint-space outputs are in ordinary joint
+order; ``s`` is in the paper's order ``[e_λ; ė_p + Λ e_p]``.
+
+Why CasADi (and not sympy): ``jtimes`` gives the directional derivatives N0 = L_f0 z1d
+and w0 = L_f0 z2d directly on an expression graph with shared subexpressions, in
+seconds for n = 2–4, and generates plain C whose cost per call is a few µs;
+sympy's expanded trees of the second Lie derivative grow much larger and its code
+generation is slower to build.
+
+The force filter ``ė_λ = −α e_λ + Λ_λ λ̃`` is the law's only internal state.
+Between samples, :meth:`SmoothSlidingModeLaw.advance_filter` advances it exactly for
+a λ̃ held over the interval (zero-order hold of the measured force):
+``e_λ(t+h) = e^{−αh} e_λ(t) + (1 − e^{−αh})/α · Λ_λ λ̃``.
+"""
+
+from __future__ import annotations
+
+import casadi as cs
+import numpy as np
+
+from fjr_plant.codegen import compile_function
+from fjr_plant.constraint import Partition
+from fjr_plant.model import FlexibleJointRobot
+
+from .layout import LawLayout
+from .reduced import PaperFrame, Variables
+from .step1 import step1
+from .step2 import step2
+from .step3 import step3
+
+__all__ = ["build_law_function", "SmoothSlidingModeLaw", "OUTPUT_NAMES", "law_graph"]
+
+OUTPUT_NAMES = ("tau", "e_lam_dot", "q2d", "q2d_dot", "lamd", "e_p", "e_p_dot", "lam_tilde", "s",
+                "z1_tilde", "z2_tilde", "rho", "V3", "z1d", "N0", "z2d", "w0", "phi1", "delta")
+
+
+def law_graph(robot: FlexibleJointRobot, part: Partition):
+    """Symbols and step results (for tests that need intermediate expressions)."""
+    layout = LawLayout(robot.n, robot.m)
+    X = Variables(robot.n, robot.m)
+    theta = cs.SX.sym("theta", layout.size)
+    p0 = cs.SX.sym("p0", robot.layout.size)
+    th = layout.unpack(theta)
+    F = PaperFrame(robot, part, X, p0)
+    s1 = step1(F, th)
+    s2 = step2(F, s1, th)
+    s3 = step3(F, s1, s2, th)
+    return X, theta, p0, F, s1, s2, s3
+
+
+def build_law_function(robot: FlexibleJointRobot, part: Partition) -> cs.Function:
+    X, theta, p0, F, s1, s2, s3 = law_graph(robot, part)
+    Pt = F.P.T  # paper → ordinary
+    outs = {
+        "tau": Pt @ s3.tau, "e_lam_dot": s1.e_lam_dot, "q2d": s1.q2d, "q2d_dot": s1.q2d_dot,
+        "lamd": s1.lamd, "e_p": s1.e_p, "e_p_dot": s1.e_p_dot, "lam_tilde": s1.lam_tilde, "s": s1.s,
+        "z1_tilde": Pt @ s2.z1_tilde, "z2_tilde": Pt @ s3.z2_tilde, "rho": s1.rho, "V3": s3.V3,
+        "z1d": Pt @ s1.z1d, "N0": Pt @ s2.N0, "z2d": Pt @ s2.z2d, "w0": Pt @ s3.w0, "phi1": s1.phi1,
+        "delta": Pt @ s3.delta,
+    }
+    return cs.Function("fjr_law", [X.X, X.t, theta, p0], [cs.densify(outs[k]) for k in OUTPUT_NAMES],
+                       ["X", "t", "theta", "p0"], list(OUTPUT_NAMES))
+
+
+class SmoothSlidingModeLaw:
+    """Compiled law with fixed parameters θ and nominal model p0.
+
+    ``compute(...)`` evaluates the law at one measured state; results are views into
+    reused buffers (``self.out[name]``): copy what you keep.
+    """
+
+    def __init__(self, robot: FlexibleJointRobot, part: Partition, theta: np.ndarray, p0: np.ndarray,
+                 *, compiled: bool | None = None):
+        self.robot, self.part = robot, part
+        self.n, self.m = robot.n, robot.m
+        self.layout = LawLayout(self.n, self.m)
+        self.function = build_law_function(robot, part)
+        self._f = compile_function(self.function, compiled=compiled)
+        self.set_parameters(theta, p0)
+        self.out = dict(zip(OUTPUT_NAMES, self._f.outputs))
+        n, m = self.n, self.m
+        k = n - m
+        x = self._f.inputs[0]
+        self._q, self._q2dot = x[:n], x[n:n + k]
+        self._qm, self._qmdot = x[n + k:2 * n + k], x[2 * n + k:3 * n + k]
+        self._lam, self._e_lam_in = x[3 * n + k:3 * n + k + m], x[3 * n + k + m:]
+        self._t = self._f.inputs[1]
+        th = self.layout.unpack(self.theta)
+        self._alpha = th["alpha"].copy()
+        self._Lambda_lambda = th["Lambda_lambda"].copy()
+
+    def set_parameters(self, theta: np.ndarray, p0: np.ndarray) -> None:
+        """Change gains/estimates between control steps (never during one)."""
+        theta = np.asarray(theta, float)
+        p0 = np.asarray(p0, float)
+        if theta.shape != (self.layout.size,) or p0.shape != (self.robot.layout.size,):
+            raise ValueError("wrong size of law parameters")
+        self.theta = theta.copy()
+        self.p0 = p0.copy()
+        self._f.inputs[2][:] = self.theta
+        self._f.inputs[3][:] = self.p0
+        th = self.layout.unpack(self.theta)
+        self._alpha = th["alpha"].copy()
+        self._Lambda_lambda = th["Lambda_lambda"].copy()
+
+    def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float) -> dict:
+        self._q[:] = q
+        self._q2dot[:] = q2dot
+        self._qm[:] = qm
+        self._qmdot[:] = qmdot
+        self._lam[:] = lam
+        self._e_lam_in[:] = e_lam
+        self._t[0] = t
+        self._f.eval()
+        return self.out
+
+    def compute_X(self, X: np.ndarray, t: float) -> dict:
+        self._f.inputs[0][:] = X
+        self._t[0] = t
+        self._f.eval()
+        return self.out
+
+    def advance_filter(self, e_lam: np.ndarray, lam_tilde: np.ndarray, h: float) -> np.ndarray:
+        """Exact ZOH advance of ė_λ = −α e_λ + Λ_λ λ̃ over h (λ̃ held)."""
+        a = self._alpha
+        decay = np.exp(-a * h)
+        gain = np.where(a > 0, -np.expm1(-a * h) / np.where(a > 0, a, 1.0), h)
+        return decay * e_lam + gain * self._Lambda_lambda * lam_tilde

@@ -1,0 +1,89 @@
+"""Flat parameter vector θ of the law, with named slices.
+
+All gains, bounds, estimates and reference coefficients are **inputs** of the
+generated law function, never constants baked into it: changing a YAML value needs
+no regeneration. Only n (links), m (constraint rows) and the constraint shape fix
+the graph.
+
+Joint-space vectors (ψ, β1, β2, η2…η4, ΔN̄, Δw̄) are given in the **paper's order**
+(dependent joints first, then independent; control_law.md §1) — the config layer
+maps them from joint names. Regressor-space vectors (Δφ̄, η1) follow φ = link masses
+in ordinary link order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["LawLayout"]
+
+
+@dataclass(frozen=True)
+class LawLayout:
+    n: int
+    m: int
+
+    def fields(self) -> list[tuple[str, int]]:
+        n, m = self.n, self.m
+        k = n - m
+        return [
+            ("psi", n),            # ψ = diag(psi), step 1 (paper ψ = 20 I)
+            ("beta1", n),          # β1, step 2
+            ("beta2", n),          # β2, step 3
+            ("Lambda", k),         # Λ = diag, position error gain of s
+            ("Lambda_lambda", m),  # Λ_λ = diag, force filter gain (m×m; printed m×n: typo)
+            ("alpha", m),          # α, force filter pole
+            ("eta1", n),           # η1 (r = n link masses)
+            ("eta2", n),
+            ("eta3", n),
+            ("eta4", n),
+            ("dphi_bar", n),       # Δφ̄ ≥ |Δφ|
+            ("dN_bar", n),         # ΔN̄ ≥ |ΔN|
+            ("dw_bar", n),         # Δw̄ ≥ |Δw|
+            ("u", 1),              # ρ(t) = min(u + v_ρ t, ρ_max)
+            ("v_rho", 1),
+            ("rho_max", 1),
+            ("q2d_offset", k),     # q2d(t) = offset + amp sin(omega t + phase) (+ start blend)
+            ("q2d_amp", k),
+            ("q2d_omega", k),
+            ("q2d_phase", k),
+            ("lamd_offset", m),    # λd(t) likewise
+            ("lamd_amp", m),
+            ("lamd_omega", m),
+            ("lamd_phase", m),
+            ("blend_T", 1),        # start blend duration (0: off)
+            ("q2_0", k),           # measured state at the start, for the blend
+            ("q2dot_0", k),
+            ("lam_0", m),
+            ("delta_weighted", 1),  # 0: δ uses E^T z̃2 (paper); 1: E^T J_m0 K⁻¹ z̃2 (control_law.md §4)
+        ]
+
+    def slices(self) -> dict[str, slice]:
+        out, i = {}, 0
+        for name, size in self.fields():
+            out[name] = slice(i, i + size)
+            i += size
+        return out
+
+    @property
+    def size(self) -> int:
+        return sum(s for _, s in self.fields())
+
+    def pack(self, **values) -> np.ndarray:
+        sl = self.slices()
+        missing = set(sl) - set(values)
+        extra = set(values) - set(sl)
+        if missing or extra:
+            raise ValueError(f"law parameters: missing {sorted(missing)}, unknown {sorted(extra)}")
+        theta = np.zeros(self.size)
+        for name, s in sl.items():
+            v = np.atleast_1d(np.asarray(values[name], dtype=float))
+            if v.size != s.stop - s.start:
+                raise ValueError(f"law parameter {name!r} needs {s.stop - s.start} entries, got {v.size}")
+            theta[s] = v
+        return theta
+
+    def unpack(self, theta) -> dict:
+        return {name: theta[s] for name, s in self.slices().items()}

@@ -1,0 +1,108 @@
+"""The controller's variables and the model in the paper's coordinates (§2.1–2.2).
+
+What the controller knows is collected in
+
+    X = (q, q̇2, q_m, q̇_m, λ, e_λ)      (control_law.md §5)
+
+with ``q``, ``q_m``, ``q̇_m`` in ordinary joint order (as measured), ``q̇2`` the
+independent joint velocities, ``λ`` the measured constraint force and ``e_λ`` the
+force filter state. The law is written in the paper's order ``q_p = P q`` (dependent
+joints first); :class:`PaperFrame` builds every model quantity there from the
+nominal model (estimates ``φ0``, nominal ``K``, ``J_m0``):
+
+    A = [A1 A2],  Ω' = −A1⁻¹A2,  J = [Ω'; I],  T,  Ṫ                 (§2.1, Facts 1–4)
+    M̄ = T^T M T,  C̄ = T^T (M Ṫ + C T),  Ḡ = T^T G                    (5)
+    M_ = J^T M J,  C_ = J^T (M J̇ + C J),  G_ = J^T G                  (6)
+
+*Departure from the printed paper:* (6) prints ``C_ = J^T C J``; differentiating
+``q̇ = J q̇2`` gives ``q̈ = J q̈2 + J̇ q̇2``, so ``C_`` carries ``J^T M J̇`` too
+(``J̇ = Ṫ E2^T``). We use the derived form.
+
+The nominal vector field ``f0(X, t)`` (control_law.md §5) along which N0 and w0 are
+Lie derivatives:
+
+    q̇ = J q̇2,   q̈2 = M_⁻¹ (J^T z1 − J^T B − C_ q̇2 − G_)  (φ = φ0),
+    q̇_m = measured,  q̈_m = 0 (nothing in z2d depends on q̇_m),
+    λ̇ = 0 (unknown: covered by ΔN̄, Δw̄),  ė_λ = −α e_λ + Λ_λ (λd − λ).
+"""
+
+from __future__ import annotations
+
+import casadi as cs
+
+from fjr_plant.constraint import Partition
+from fjr_plant.model import FlexibleJointRobot
+
+__all__ = ["PaperFrame", "Variables"]
+
+
+class Variables:
+    """Symbols of X and t, with named parts (SX)."""
+
+    def __init__(self, n: int, m: int):
+        k = n - m
+        self.n, self.m, self.k = n, m, k
+        self.q = cs.SX.sym("q", n)
+        self.q2dot = cs.SX.sym("q2dot", k)
+        self.qm = cs.SX.sym("qm", n)
+        self.qmdot = cs.SX.sym("qmdot", n)
+        self.lam = cs.SX.sym("lam", m)
+        self.e_lam = cs.SX.sym("e_lam", m)
+        self.t = cs.SX.sym("t")
+        self.X = cs.vertcat(self.q, self.q2dot, self.qm, self.qmdot, self.lam, self.e_lam)
+
+    @property
+    def size(self) -> int:
+        return self.X.shape[0]
+
+
+class PaperFrame:
+    """Model quantities in the paper's order at the symbolic state, nominal parameters."""
+
+    def __init__(self, robot: FlexibleJointRobot, part: Partition, X: Variables, p0):
+        n, m = robot.n, robot.m
+        self.robot, self.part, self.X, self.p0 = robot, part, X, p0
+        P = cs.DM(part.P)
+        self.P = P
+        self.perm = part.perm
+        q = X.q
+        # A in paper column order: A_ord q̇ = A_ord P^T q̇_p
+        A = robot.A(q, p0) @ P.T
+        A1, A2 = A[:, :m], A[:, m:]
+        Omega_p = -cs.solve(A1, A2)
+        J = cs.vertcat(Omega_p, cs.SX.eye(n - m))
+        qdot_p = J @ X.q2dot                    # (1): q̇ = J q̇2
+        self.qdot = P.T @ qdot_p                # ordinary order
+        Adot = robot.Adot(q, self.qdot, p0) @ P.T
+        self.Omega_p, self.J, self.T, self.Tdot = part.matrices(A, Adot)
+        self.A = A
+        self.qdot_p = qdot_p
+        self.q_p = P @ q
+        self.q2 = self.q_p[m:]
+        self.Jdot = self.Tdot[:, m:]            # J̇ = Ṫ E2^T
+        self.M = P @ robot.M(q, p0) @ P.T
+        self.C = P @ robot.C(q, self.qdot, p0) @ P.T
+        self.G = P @ robot.G(q, p0)
+        prm = robot.unpack(p0)
+        self.K = P @ prm["stiffness"]           # diag entries, paper order
+        self.Jm0 = P @ prm["rotor_inertia"]
+        self.z1 = self.K * (P @ X.qm)           # z1 = K q_m
+        self.z1dot = self.K * (P @ X.qmdot)     # ż1 = K q̇_m (measured)
+        self.B = self.K * self.q_p              # B = K q
+
+    def regressor(self, v_p, a_p):
+        """Y(q, q̇, v, a) in the paper's row order (columns: φ = link masses)."""
+        return self.P @ self.robot.Y(self.X.q, self.qdot, self.P.T @ v_p, self.P.T @ a_p, self.p0)
+
+    def q2ddot_nominal(self):
+        """Reduced dynamics (6) solved for q̈2 with φ = φ0 (λ drops out: J^T A^T = 0)."""
+        J, M, C = self.J, self.M, self.C
+        M_ = J.T @ M @ J
+        C_ = J.T @ (M @ self.Jdot + C @ J)
+        G_ = J.T @ self.G
+        return cs.solve(M_, J.T @ self.z1 - J.T @ self.B - C_ @ self.X.q2dot - G_)
+
+    def Tinv_T(self):
+        """(T^T)⁻¹ = [[I, 0], [−Ω'^T, I]] (T is unit block upper-triangular)."""
+        n, m = self.robot.n, self.robot.m
+        return cs.blockcat([[cs.SX.eye(m), cs.SX.zeros(m, n - m)], [-self.Omega_p.T, cs.SX.eye(n - m)]])

@@ -1,0 +1,54 @@
+"""Desired trajectories q2d(t), λd(t) (paper §4) and the start blend.
+
+Paper §4: ``q2d = π(1/4 + sin(πt)/24)``, ``λd = 5 + sin(πt)``. Here each is
+``offset + amp·sin(omega·t + phase)`` with the coefficients in θ, so any sinusoidal
+task is a YAML change.
+
+*Ours, not in the paper — the start blend.* With the paper's initial state
+(q2(0) = 0.5 against q2d(0) = π/4) the raw law demands a step: torques of order
+10⁵–10⁶ N·m in the first milliseconds. With ``blend_T > 0`` the reference used by
+the law starts at the measured state and blends into the task:
+
+    q2d_b(t) = q2d(t) + b(t) (Δ0 + Δ̇0 t),   Δ0 = q2(0) − q2d(0),  Δ̇0 = q̇2(0) − q̇2d(0)
+    λd_b(t)  = λd(t)  + b(t) (λ(0) − λd(0))
+    b(t) = 1 − S(t/T),  S(x) = 35x⁴ − 84x⁵ + 70x⁶ − 20x⁷ on [0, 1], S = 1 beyond
+
+``S`` is the C³ smoothstep, so q2d_b is C³ (the law needs up to the fourth
+derivative through w0; the jump of the fourth derivative at t = T is bounded). So
+e_p(0) = ė_p(0) = 0 and the law's convergence after t = T is the paper's.
+With ``blend_T = 0`` the reference is the paper's exactly.
+"""
+
+from __future__ import annotations
+
+import casadi as cs
+
+__all__ = ["references"]
+
+
+def smoothstep7(x):
+    return 35 * x**4 - 84 * x**5 + 70 * x**6 - 20 * x**7
+
+
+def blend_weight(t, T):
+    """b(t) = 1 − S(t/T) for 0 ≤ t < T, 0 after; 0 everywhere when T = 0."""
+    Tsafe = cs.fmax(T, 1e-12)
+    x = t / Tsafe
+    return cs.if_else(cs.logic_and(T > 0, x < 1), 1 - smoothstep7(cs.fmax(x, 0)), 0)
+
+
+def references(t, th):
+    """(q2d_b, λd_b) at time t from the law parameters th (dict of SX slices)."""
+    def sine(prefix, tt):
+        return th[prefix + "_offset"] + th[prefix + "_amp"] * cs.sin(th[prefix + "_omega"] * tt
+                                                                    + th[prefix + "_phase"])
+    q2d = sine("q2d", t)
+    lamd = sine("lamd", t)
+    # derivative of the task reference at t = 0, for the velocity part of the blend
+    q2d_dot0 = th["q2d_amp"] * th["q2d_omega"] * cs.cos(th["q2d_phase"])
+    b = blend_weight(t, th["blend_T"])
+    d0 = th["q2_0"] - sine("q2d", 0)
+    dv0 = th["q2dot_0"] - q2d_dot0
+    q2d_b = q2d + b * (d0 + dv0 * t)
+    lamd_b = lamd + b * (th["lam_0"] - sine("lamd", 0))
+    return q2d_b, lamd_b

@@ -1,0 +1,87 @@
+"""Step 1 — the virtual control z1d (paper §3.1, eq. 7; control_law.md §2).
+
+    e_p = q2d − q2,   λ̃ = λd − λ
+    force filter:      ė_λ = −α e_λ + Λ_λ λ̃                  (Λ_λ m×m; printed m×n: typo)
+    q_r = [e_λ; q̇2d + Λ e_p],   s = q_r − E2^T q̇2 = [e_λ; ė_p + Λ e_p]
+    q̇_r = [ė_λ; q̈2d + Λ ė_p]
+    v = T q_r,   a = Ṫ q_r + T q̇_r                            (regressor arguments)
+    ρ(t) = min(u + v_ρ t, ρ_max)                              (paper: u + vt, uncapped)
+    φ1_i = (Δφ̄_i + η1_i) tanh(ρ (Y^T T s)_i)                   (Σ_jk s_j (T^T)_jk Y_ki)
+    z1d = Y (φ0 + φ1) + B − A^T λ + (T^T)⁻¹ ψ s                (7)
+
+With z1 = z1d: M̄ ṡ + C̄ s + ψ s = T^T Y Δφ − T^T Y φ1.
+
+**Stability condition found here (not in the paper).** λ is an algebraic function
+of z1 (KKT), and z1d depends on the measured λ (through ``−A^T λ`` and through
+``ė_λ`` inside ``a``). So the true ``ż̃1 = N0 + ΔN − (I − G_λ) ż1`` with
+``G_λ = (∂z1d/∂λ)(∂λ/∂z1)``, and ``I − G_λ`` has one eigenvalue
+``≈ −1.2 Λ_λ A1 / (A M⁻¹ A^T)`` (sign included) in the constraint direction. With
+``A1 Λ_λ > 0`` the z̃1 loop's gain changes sign there and the loop diverges in tens
+of milliseconds at any sampling rate (measured: 10 kHz diverges like 1 kHz). The
+force filter commands the dependent joint at "velocity" e_λ, which raises the
+force only if it moves the end effector *into* the surface: with our σ (≥ 0 on
+the robot's side) that is ``A1 Λ_λ < 0``. For the paper's wall this selects the
+elbow-down branch (elbow −1.948 rad at q2 = 0.5); the elbow-up branch (0.948) needs
+Λ_λ of the opposite sign. ``controller_config`` checks this at start-up and offers
+``force_filter_orientation: auto``.
+
+*Departure:* the cap ρ_max on ρ (control_law.md §6): the paper's ρ grows without
+bound, which under sampled control makes the robust terms chatter. ρ_max = ∞
+(a large number) recovers the paper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as cs
+
+from .reduced import PaperFrame
+from .reference import references
+
+__all__ = ["Step1", "step1"]
+
+
+@dataclass
+class Step1:
+    q2d: object
+    q2d_dot: object
+    lamd: object
+    e_p: object
+    e_p_dot: object
+    lam_tilde: object
+    e_lam_dot: object
+    q_r: object
+    q_r_dot: object
+    s: object
+    rho: object
+    Y: object
+    xi: object        # Y^T T s, the argument of φ1's tanh
+    phi1: object
+    z1d: object
+
+
+def step1(F: PaperFrame, th: dict) -> Step1:
+    X = F.X
+    t = X.t
+    q2d, lamd = references(t, th)
+    q2d_dot = cs.jacobian(q2d, t)
+    q2d_ddot = cs.jacobian(q2d_dot, t)
+    Lam = th["Lambda"]
+    e_p = q2d - F.q2
+    e_p_dot = q2d_dot - X.q2dot
+    lam_tilde = lamd - X.lam
+    e_lam_dot = -th["alpha"] * X.e_lam + th["Lambda_lambda"] * lam_tilde
+    q_r = cs.vertcat(X.e_lam, q2d_dot + Lam * e_p)
+    s = cs.vertcat(X.e_lam, e_p_dot + Lam * e_p)
+    q_r_dot = cs.vertcat(e_lam_dot, q2d_ddot + Lam * e_p_dot)
+    v = F.T @ q_r
+    a = F.Tdot @ q_r + F.T @ q_r_dot
+    rho = cs.fmin(th["u"] + th["v_rho"] * t, th["rho_max"])
+    Y = F.regressor(v, a)
+    xi = Y.T @ (F.T @ s)
+    phi1 = (th["dphi_bar"] + th["eta1"]) * cs.tanh(rho * xi)
+    phi0 = F.robot.unpack(F.p0)["masses"]
+    z1d = Y @ (phi0 + phi1) + F.B - F.A.T @ X.lam + F.Tinv_T() @ (th["psi"] * s)
+    return Step1(q2d, q2d_dot, lamd, e_p, e_p_dot, lam_tilde, e_lam_dot, q_r, q_r_dot, s, rho, Y, xi,
+                 phi1, z1d)

@@ -1,0 +1,55 @@
+"""Step 2 — the virtual control z2d for ż1 (paper §3.2, eq. 14; control_law.md §3).
+
+    z̃1 = z1d − z1,   z1 = K q_m,   ż1 = K q̇_m               (measured)
+    N0  = [ż1d]_0 = L_f0 z1d = (∂z1d/∂X) f0 + ∂z1d/∂t          (control_law.md §5)
+    z2d = N0 + β1 z̃1 + T s + (ΔN̄ + η2) tanh(ρ z̃1)            (14)
+
+N0 is the Lie derivative of z1d along the nominal vector field f0 (reduced.py),
+computed exactly by CasADi's forward-mode AD (``jtimes``) on the SX graph of z1d —
+no finite differences. The ``T s`` term cancels the cross term ``s^T T^T z̃1`` of
+V̇1 (checked: it does).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as cs
+
+from .reduced import PaperFrame
+from .step1 import Step1
+
+__all__ = ["Step2", "step2", "lie_derivative", "nominal_field"]
+
+
+def nominal_field(F: PaperFrame, s1: Step1):
+    """f0(X, t) in the layout of X = (q, q̇2, q_m, q̇_m, λ, e_λ)."""
+    X = F.X
+    n, m = X.n, X.m
+    return cs.vertcat(F.qdot,                      # q̇ = J q̇2 (ordinary order)
+                      F.q2ddot_nominal(),          # q̈2 from (6) with φ0
+                      X.qmdot,                     # q̇_m measured
+                      cs.SX.zeros(n),              # q̈_m: unused (z2d does not depend on q̇_m)
+                      cs.SX.zeros(m),              # λ̇ = 0: unknown, in ΔN / Δw
+                      s1.e_lam_dot)                # force filter
+
+
+def lie_derivative(expr, F: PaperFrame, f0):
+    """L_f0 expr = (∂expr/∂X) f0 + ∂expr/∂t (forward-mode AD)."""
+    return cs.jtimes(expr, F.X.X, f0) + cs.jtimes(expr, F.X.t, cs.DM.ones(1))
+
+
+@dataclass
+class Step2:
+    f0: object
+    z1_tilde: object
+    N0: object
+    z2d: object
+
+
+def step2(F: PaperFrame, s1: Step1, th: dict) -> Step2:
+    f0 = nominal_field(F, s1)
+    z1_tilde = s1.z1d - F.z1
+    N0 = lie_derivative(s1.z1d, F, f0)
+    z2d = N0 + th["beta1"] * z1_tilde + F.T @ s1.s + (th["dN_bar"] + th["eta2"]) * cs.tanh(s1.rho * z1_tilde)
+    return Step2(f0, z1_tilde, N0, z2d)
