@@ -70,9 +70,10 @@ PLANT_SCHEMA = Schema("plant", [
     Param("constraint.dependent_joints", "int[]", [1],
           "Indices (0-based, ordinary order) of the dependent joints q1 = Ω(q2); "
           "the paper's demo: the elbow.", min=0, max=7),
-    _vec("initial.joint_positions", [0.5, 1.0],
+    _vec("initial.joint_positions", [0.5, -2.0],
          "Initial joint angles; the dependent entries are only the Newton guess for q1 = Ω(q2) "
-         "(paper: shoulder 0.5; guess 1.0 picks the elbow-up solution 0.948).", "rad", -10.0, 10.0),
+         "(paper: shoulder 0.5; guess −2.0 picks the elbow-down solution −1.948, the branch on "
+         "which the paper's law with Λ_λ > 0 is stable — fjr_control/step1.py).", "rad", -10.0, 10.0),
     Param("initial.independent_velocities", "double[]", [0.0], "Initial q̇2 (q̇1 follows: q̇ = J q̇2).",
           min=-100.0, max=100.0, unit="rad/s"),
     Param("initial.rotor", "string", "static",

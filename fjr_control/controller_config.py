@@ -1,0 +1,221 @@
+"""The controller's parameter schema, and the factory that builds the law from it.
+
+Joint-space gains are given per joint in **ordinary** order (matching
+``joint_names``) and mapped here to the paper's (dependent, independent) order.
+The paper's ``β1 = diag(30, 35)`` is in its order (q1 = elbow, q2 = shoulder), so it
+is ``beta1: [35.0, 30.0]`` for joints [shoulder, elbow].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fjr_plant.constraint import Partition, make_constraint
+from fjr_plant.model import FlexibleJointRobot
+from fjr_plant.params import Param, ParameterError, Schema
+
+from .law import SmoothSlidingModeLaw
+from .layout import LawLayout
+
+__all__ = ["CONTROLLER_SCHEMA", "Controller", "build_controller", "SAFE_COMMAND_DOC"]
+
+SAFE_COMMAND_DOC = (
+    "Safe command (published when the state is refused, stale, or before the first valid "
+    "state): τ = K0 (q_m − q) − b q̇_m at the last valid state — the rotor holds the spring and "
+    "brakes, as the plant's 'brake' safe torque — or zeros when no valid state was ever received."
+)
+
+
+def _vec(name, default, desc, unit="", lo=None, hi=None, length="joint_names"):
+    return Param(name, "double[]", default, desc, min=lo, max=hi, length=length, unit=unit)
+
+
+def _check(v: dict) -> None:
+    n = len(v["joint_names"])
+    dep = v["constraint.dependent_joints"]
+    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
+        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct indices "
+                             f"in [0, {n}) and fewer than the {n} joints")
+    m = make_constraint(v["constraint.kind"]).m
+    if len(dep) != m:
+        raise ParameterError(f"parameter 'constraint.dependent_joints': needs {m} entries")
+    k = n - m
+    for name in ("Lambda", "reference.q2d.offset", "reference.q2d.amplitude", "reference.q2d.omega",
+                 "reference.q2d.phase"):
+        if len(v[name]) != k:
+            raise ParameterError(f"parameter '{name}': needs {k} entries (one per independent joint)")
+    for name in ("Lambda_lambda", "alpha", "reference.lambda_d.offset", "reference.lambda_d.amplitude",
+                 "reference.lambda_d.omega", "reference.lambda_d.phase"):
+        if len(v[name]) != m:
+            raise ParameterError(f"parameter '{name}': needs {m} entries (one per constraint row)")
+    if v["u"] > v["rho_max"]:
+        raise ParameterError(f"parameter 'rho_max': {v['rho_max']} is below u = {v['u']}")
+
+
+CONTROLLER_SCHEMA = Schema("controller", [
+    Param("joint_names", "string[]", ["shoulder", "elbow"], "Link joint names (looked up by name in "
+          "joint_states, any order).", min_length=2),
+    Param("rotor_joint_names", "string[]", ["shoulder_rotor", "elbow_rotor"], "Rotor joint names.",
+          length="joint_names"),
+    # nominal model (what the controller believes)
+    _vec("link_lengths", [1.0, 1.0], "Link lengths a_i (known).", "m", 1e-3, 100.0),
+    Param("gravity", "double", 9.8, "Gravity (known).", min=0.0, max=100.0, unit="m/s²"),
+    _vec("link_mass_estimates", [1.2, 1.2], "φ0: estimated link masses (paper: 1.2 against true 1).", "kg",
+         1e-3, 1e4),
+    _vec("joint_stiffness", [20.0, 20.0], "Nominal K (z1 = K q_m, B = K q).", "N·m/rad", 1e-3, 1e7),
+    _vec("rotor_inertia", [0.5, 0.5], "Nominal J_m0.", "kg·m²", 1e-6, 1e4),
+    Param("constraint.kind", "string", "line", "Constraint shape (exactly known, Assumption 2).",
+          choices=("line",)),
+    Param("constraint.normal_angle", "double", 0.0, "Line normal angle θ.", min=-math.pi, max=math.pi,
+          unit="rad"),
+    Param("constraint.offset", "double", 1.0, "Line offset d.", min=-100.0, max=100.0, unit="m"),
+    Param("constraint.dependent_joints", "int[]", [1], "Dependent joint indices (ordinary order).",
+          min=0, max=7),
+    # gains (paper §4 values as defaults, in ordinary joint order)
+    _vec("psi", [20.0, 20.0], "ψ = diag, step 1 (paper 20 I).", "", 0.0, 1e6),
+    _vec("beta1", [35.0, 30.0], "β1, step 2 (paper diag(30, 35) in its (elbow, shoulder) order).", "",
+         0.0, 1e6),
+    _vec("beta2", [5.0, 5.0], "β2, step 3 (paper 5 I).", "", 0.0, 1e6),
+    Param("Lambda", "double[]", [20.0], "Λ per independent joint (paper 20).", min=0.0, max=1e6),
+    Param("Lambda_lambda", "double[]", [10.0], "Λ_λ per constraint row (paper: open).", min=-1e6, max=1e6),
+    Param("alpha", "double[]", [10.0], "α, force filter pole, per row (paper: open).", min=0.0, max=1e6,
+          unit="1/s"),
+    Param("force_filter_orientation", "string", "as_given",
+          "'as_given': Λ_λ as written; 'auto': sign of Λ_λ set at start so that A1 Λ_λ < 0 (the force "
+          "filter pushes into the surface; see step1.py). With 'as_given' a wrong sign stops start-up.",
+          choices=("as_given", "auto")),
+    _vec("eta1", [1e-3, 1e-3], "η1 per link mass (paper 0.001).", "", 0.0, 1e6),
+    _vec("eta2", [1e-3, 1e-3], "η2 per joint.", "", 0.0, 1e6),
+    _vec("eta3", [1e-3, 1e-3], "η3 per joint.", "", 0.0, 1e6),
+    _vec("eta4", [1e-3, 1e-3], "η4 per joint.", "", 0.0, 1e6),
+    _vec("dphi_bar", [0.3, 0.3], "Δφ̄ ≥ |Δφ| per link mass (paper: open).", "kg", 0.0, 1e6),
+    _vec("dN_bar", [1.0, 1.0], "ΔN̄ per joint (paper: open).", "", 0.0, 1e9),
+    _vec("dw_bar", [1.0, 1.0], "Δw̄ per joint (paper: open).", "", 0.0, 1e9),
+    Param("u", "double", 1.0, "ρ(t) = min(u + v_ρ t, ρ_max): u (paper: open).", min=0.0, max=1e6),
+    Param("v_rho", "double", 1.0, "v_ρ (paper: open).", min=0.0, max=1e6, unit="1/s"),
+    Param("rho_max", "double", 100.0, "Cap on ρ (ours; paper: uncapped).", min=0.0, max=1e12),
+    Param("delta_weighted", "bool", False, "δ's tanh argument: false = E^T z̃2 (paper), true = "
+          "E^T J_m0 K⁻¹ z̃2 (control_law.md §4)."),
+    # references
+    Param("reference.q2d.offset", "double[]", [math.pi / 4], "q2d = offset + amplitude sin(omega t + phase).",
+          min=-10.0, max=10.0, unit="rad"),
+    Param("reference.q2d.amplitude", "double[]", [math.pi / 24], "", min=-10.0, max=10.0, unit="rad"),
+    Param("reference.q2d.omega", "double[]", [math.pi], "", min=0.0, max=1e3, unit="rad/s"),
+    Param("reference.q2d.phase", "double[]", [0.0], "", min=-10.0, max=10.0, unit="rad"),
+    Param("reference.lambda_d.offset", "double[]", [5.0], "λd = offset + amplitude sin(omega t + phase).",
+          min=-1e4, max=1e4, unit="N"),
+    Param("reference.lambda_d.amplitude", "double[]", [1.0], "", min=-1e4, max=1e4, unit="N"),
+    Param("reference.lambda_d.omega", "double[]", [math.pi], "", min=0.0, max=1e3, unit="rad/s"),
+    Param("reference.lambda_d.phase", "double[]", [0.0], "", min=-10.0, max=10.0, unit="rad"),
+    # sane start and limits (ours)
+    Param("start.blend_time_s", "double", 0.0, "Start blend of the references from the measured state "
+          "(reference.py); 0 = the paper's step.", min=0.0, max=100.0, unit="s"),
+    _vec("torque_limit", [1e9, 1e9], "|τ_i| ≤ limit (saturation after the law).", "N·m", 0.0, 1e12),
+    _vec("torque_rate_limit", [0.0, 0.0], "|τ̇_i| ≤ limit between samples; 0 = off.", "N·m/s", 0.0, 1e12),
+    # node
+    Param("state_timeout_s", "double", 0.1, "Watchdog: no valid state for this long (sim or wall time) → "
+          "status STALE and the safe command.", min=1e-3, max=60.0, unit="s"),
+    Param("brake_damping", "double", 5.0, "b of the safe command.", min=0.0, max=1e6, unit="N·m·s/rad"),
+    Param("joint_states_topic", "string", "joint_states", "Input: sensor_msgs/JointState."),
+    Param("wrench_topic", "string", "contact_wrench", "Input: geometry_msgs/WrenchStamped (surface on EE)."),
+    Param("command_topic", "string", "effort_controller/commands", "Output: std_msgs/Float64MultiArray."),
+    Param("wrench_max_age_s", "double", 0.05, "A state is answered with the latest wrench no older than "
+          "this (stamp difference); else it is refused as missing force.", min=0.0, max=10.0, unit="s"),
+], checks=[_check])
+
+
+@dataclass
+class Controller:
+    values: dict
+    robot: FlexibleJointRobot
+    partition: Partition
+    law: SmoothSlidingModeLaw
+    layout: LawLayout
+    theta_base: dict          # θ fields except the start-dependent ones
+    torque_limit: np.ndarray
+    torque_rate_limit: np.ndarray
+
+    def start(self, q2_0, q2dot_0, lam_0) -> None:
+        """Fix the start blend from the first measured state (between steps only)."""
+        th = dict(self.theta_base, q2_0=q2_0, q2dot_0=q2dot_0, lam_0=lam_0)
+        self.law.set_parameters(self.layout.pack(**th), self.law.p0)
+
+    def limit(self, tau_raw: np.ndarray, tau_prev: np.ndarray | None, dt: float, out: np.ndarray) -> np.ndarray:
+        """Saturate, then rate-limit against the previous command (in place into ``out``)."""
+        np.clip(tau_raw, -self.torque_limit, self.torque_limit, out=out)
+        if tau_prev is not None and dt > 0:
+            r = self.torque_rate_limit
+            on = r > 0
+            if np.any(on):
+                lo = tau_prev - r * dt
+                hi = tau_prev + r * dt
+                out[on] = np.clip(out[on], lo[on], hi[on])
+        return out
+
+    def safe_command(self, q, qm, qmd) -> np.ndarray:
+        K = np.asarray(self.values["joint_stiffness"])
+        return K * (qm - q) - self.values["brake_damping"] * qmd
+
+
+def law_parameters(v: dict, part: Partition) -> dict:
+    perm = part.perm
+    P = lambda name: np.asarray(v[name], float)[perm]  # noqa: E731  ordinary → paper order
+    return dict(
+        psi=P("psi"), beta1=P("beta1"), beta2=P("beta2"), Lambda=v["Lambda"],
+        Lambda_lambda=v["Lambda_lambda"], alpha=v["alpha"],
+        eta1=v["eta1"], eta2=P("eta2"), eta3=P("eta3"), eta4=P("eta4"),
+        dphi_bar=v["dphi_bar"], dN_bar=P("dN_bar"), dw_bar=P("dw_bar"),
+        u=v["u"], v_rho=v["v_rho"], rho_max=v["rho_max"],
+        q2d_offset=v["reference.q2d.offset"], q2d_amp=v["reference.q2d.amplitude"],
+        q2d_omega=v["reference.q2d.omega"], q2d_phase=v["reference.q2d.phase"],
+        lamd_offset=v["reference.lambda_d.offset"], lamd_amp=v["reference.lambda_d.amplitude"],
+        lamd_omega=v["reference.lambda_d.omega"], lamd_phase=v["reference.lambda_d.phase"],
+        blend_T=v["start.blend_time_s"], delta_weighted=1.0 if v["delta_weighted"] else 0.0,
+    )
+
+
+def nominal_parameters(v: dict, robot: FlexibleJointRobot) -> np.ndarray:
+    return robot.layout.pack(v["link_lengths"], v["gravity"], v["link_mass_estimates"], v["joint_stiffness"],
+                             v["rotor_inertia"], [v["constraint.normal_angle"], v["constraint.offset"]])
+
+
+def build_controller(v: dict, *, compiled: bool | None = None) -> Controller:
+    n = len(v["joint_names"])
+    robot = FlexibleJointRobot(n, make_constraint(v["constraint.kind"]))
+    part = Partition(n, v["constraint.dependent_joints"])
+    layout = LawLayout(n, robot.m)
+    base = law_parameters(v, part)
+    k, m = n - robot.m, robot.m
+    theta0 = layout.pack(**base, q2_0=np.zeros(k), q2dot_0=np.zeros(k), lam_0=np.zeros(m))
+    law = SmoothSlidingModeLaw(robot, part, theta0, nominal_parameters(v, robot), compiled=compiled)
+    return Controller(v, robot, part, law, layout, base, np.asarray(v["torque_limit"], float),
+                      np.asarray(v["torque_rate_limit"], float))
+
+
+def check_force_orientation(ctrl: Controller, q: np.ndarray) -> float:
+    """Return A1 Λ_λ at q; with 'auto', flip Λ_λ so that it is negative (step1.py).
+
+    Raises ParameterError naming 'Lambda_lambda' when 'as_given' and A1 Λ_λ > 0.
+    """
+    import casadi as cs  # local: only at start-up
+    r, part = ctrl.robot, ctrl.partition
+    A = np.array(cs.evalf(r.A(cs.DM(q), cs.DM(ctrl.law.p0)))).reshape(r.m, r.n)
+    A1 = A[:, part.dependent]
+    LL = np.asarray(ctrl.theta_base["Lambda_lambda"], float)
+    prod = float(np.linalg.det(A1)) * float(np.prod(LL)) if r.m == 1 else float(np.linalg.det(A1 @ np.diag(LL)))
+    if prod > 0:
+        if ctrl.values["force_filter_orientation"] == "auto":
+            ctrl.theta_base["Lambda_lambda"] = -LL
+            ctrl.law.set_parameters(ctrl.layout.pack(**dict(ctrl.theta_base, q2_0=np.zeros(r.n - r.m),
+                                                            q2dot_0=np.zeros(r.n - r.m), lam_0=np.zeros(r.m))),
+                                    ctrl.law.p0)
+            return -prod
+        raise ParameterError(
+            f"parameter 'Lambda_lambda': A1·Λ_λ = {prod:.3g} > 0 at the initial state q = {np.round(q, 4)}: "
+            "the force filter would pull away from the surface and the z̃1 loop diverges (fjr_control/step1.py). "
+            "Flip the sign of Lambda_lambda, use the other branch of the constraint, or set "
+            "force_filter_orientation: auto")
+    return prod
