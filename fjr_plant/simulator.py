@@ -143,11 +143,15 @@ class Simulator:
         self.p = np.asarray(p, dtype=float).copy()
         if self.p.shape != (robot.layout.size,):
             raise ValueError(f"parameter vector must have {robot.layout.size} entries")
+        if not np.all(np.isfinite(self.p)):
+            raise ValueError(f"parameter vector must be finite, got {self.p}")
         self.dt = float(dt)
         self.substeps = int(substeps)
         self.dist = np.zeros(4 * self.n) if disturbance is None else np.asarray(disturbance, float).copy()
         if self.dist.shape != (4 * self.n,):
             raise ValueError(f"disturbance vector must have {4 * self.n} entries (d0, amp, omega, phase)")
+        if not np.all(np.isfinite(self.dist)):
+            raise ValueError(f"disturbance vector must be finite, got {self.dist}")
         self._period = compile_function(build_period(robot, self.substeps), compiled=compiled)
         self._outputs = compile_function(build_outputs(robot), compiled=compiled)
         q = cs.SX.sym("q", self.n)
