@@ -252,7 +252,9 @@ def main(argv=None) -> int:
         "problem": {
             "plant": "build_plant(PLANT_SCHEMA.validate({'substeps': s})): the paper's arm, defaults",
             "torque": "tau(t_k) = K (q_m(0) - q(0)) + 0.5 sin(2 pi t_k), both joints, held over each period",
-            "dt_s": 1.0 / v["rate_hz"], "simulated_s": seconds, "initial_state": "static, lambda = 5",
+            "dt_s": 1.0 / v["rate_hz"], "simulated_s": seconds,
+            "initial_state": {"rotor": v["initial.rotor"], "contact_force": v["initial.contact_force"],
+                              "q": build_plant(v).sim.x[:2].tolist()},
         },
         "build": build,
         "simulator": sims,

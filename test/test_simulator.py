@@ -25,9 +25,12 @@ from fjr_plant.simulator import Simulator, build_ode, build_projection
 
 DT = 1e-3
 
-# A non-trivial initial state of the paper's arm: moving shoulder, deflected and
-# spinning rotors (the wall x = 1, elbow dependent, as in PLANT_SCHEMA's defaults).
-MOVING = {"initial.independent_velocities": [1.5], "initial.rotor": "explicit",
+# The paper's arm (PLANT_SCHEMA's defaults: wall x = 1, elbow dependent), its start
+# pinned here (shoulder 0.5, elbow-down branch) so the figures do not follow the defaults.
+START = {"initial.joint_positions": [0.5, -2.0]}
+
+# A non-trivial initial state: moving shoulder, deflected and spinning rotors.
+MOVING = {**START, "initial.independent_velocities": [1.5], "initial.rotor": "explicit",
           "initial.rotor_positions": [0.8, 0.6], "initial.rotor_velocities": [0.5, -1.0]}
 
 DISTURBED = {"disturbance.offset": [0.05, -0.02], "disturbance.amplitude": [0.3, 0.2],
@@ -202,7 +205,7 @@ def random_manifold_states(pl, rng, count):
 
 @pytest.mark.parametrize("given", [{}, THREE_LINK], ids=["two-link", "three-link"])
 def test_multiplier_is_the_kkt_solution(given):
-    pl = plant({**given, **({} if given else DISTURBED)})
+    pl = plant({**given, **({} if given else {**START, **DISTURBED})})
     R, p, n = pl.robot, pl.sim.p, pl.n
     ode = build_ode(R)
     rng = np.random.default_rng(7)
@@ -237,7 +240,7 @@ def test_multiplier_is_the_kkt_solution(given):
 def test_trajectory_matches_solve_ivp():
     """2 s of ZOH torque (holding torque + sines) and a sinusoidal disturbance against
     DOP853 at rtol = atol = 1e-12, integrating each 1 ms period separately."""
-    given = {**DISTURBED, "initial.independent_velocities": [1.0]}
+    given = {**START, **DISTURBED, "initial.independent_velocities": [1.0]}
     pl = plant(given)
     ref = TwoLinkReference(pl.values)
     sim = pl.sim
