@@ -138,9 +138,26 @@ class Controller:
     torque_limit: np.ndarray
     torque_rate_limit: np.ndarray
 
-    def start(self, q2_0, q2dot_0, lam_0) -> None:
-        """Fix the start blend from the first measured state (between steps only)."""
-        th = dict(self.theta_base, q2_0=q2_0, q2dot_0=q2dot_0, lam_0=lam_0)
+    def start(self, X0: np.ndarray, t0: float = 0.0) -> None:
+        """Fix the start blend from the first measured state X0 (between steps only).
+
+        Sets q2_0, q̇2_0, λ_0 (reference blend), then z̃1(0) and z̃2(0) (error blend,
+        reference.py): two evaluations of the law at X0, each with the previous
+        offsets in place. No-op effect when blend_time_s = 0 (b ≡ 0).
+        """
+        n, m = self.robot.n, self.robot.m
+        k = n - m
+        perm = self.partition.perm
+        q, q2dot = X0[:n], X0[n:n + k]
+        lam = X0[3 * n + k:3 * n + k + m]
+        th = dict(self.theta_base, q2_0=q[self.partition.independent], q2dot_0=q2dot, lam_0=lam,
+                  z1_off=np.zeros(n), z2_off=np.zeros(n))
+        self.law.set_parameters(self.layout.pack(**th), self.law.p0)
+        out = self.law.compute_X(X0, t0)
+        th["z1_off"] = out["z1_tilde"][perm].copy()     # law outputs are in ordinary order
+        self.law.set_parameters(self.layout.pack(**th), self.law.p0)
+        out = self.law.compute_X(X0, t0)
+        th["z2_off"] = out["z2_tilde"][perm].copy()
         self.law.set_parameters(self.layout.pack(**th), self.law.p0)
 
     def limit(self, tau_raw: np.ndarray, tau_prev: np.ndarray | None, dt: float, out: np.ndarray) -> np.ndarray:
@@ -189,7 +206,7 @@ def build_controller(v: dict, *, compiled: bool | None = None) -> Controller:
     layout = LawLayout(n, robot.m)
     base = law_parameters(v, part)
     k, m = n - robot.m, robot.m
-    theta0 = layout.pack(**base, q2_0=np.zeros(k), q2dot_0=np.zeros(k), lam_0=np.zeros(m))
+    theta0 = layout.pack(**base)
     law = SmoothSlidingModeLaw(robot, part, theta0, nominal_parameters(v, robot), compiled=compiled)
     return Controller(v, robot, part, law, layout, base, np.asarray(v["torque_limit"], float),
                       np.asarray(v["torque_rate_limit"], float))
@@ -209,9 +226,7 @@ def check_force_orientation(ctrl: Controller, q: np.ndarray) -> float:
     if prod > 0:
         if ctrl.values["force_filter_orientation"] == "auto":
             ctrl.theta_base["Lambda_lambda"] = -LL
-            ctrl.law.set_parameters(ctrl.layout.pack(**dict(ctrl.theta_base, q2_0=np.zeros(r.n - r.m),
-                                                            q2dot_0=np.zeros(r.n - r.m), lam_0=np.zeros(r.m))),
-                                    ctrl.law.p0)
+            ctrl.law.set_parameters(ctrl.layout.pack(**ctrl.theta_base), ctrl.law.p0)
             return -prod
         raise ParameterError(
             f"parameter 'Lambda_lambda': A1·Λ_λ = {prod:.3g} > 0 at the initial state q = {np.round(q, 4)}: "

@@ -57,6 +57,8 @@ class LawLayout:
             ("q2_0", k),           # measured state at the start, for the blend
             ("q2dot_0", k),
             ("lam_0", m),
+            ("z1_off", n),         # z̃1(0), z̃2(0) at the start, for the blend of z1d, z2d (paper order)
+            ("z2_off", n),
             ("delta_weighted", 1),  # 0: δ uses E^T z̃2 (paper); 1: E^T J_m0 K⁻¹ z̃2 (control_law.md §4)
         ]
 
@@ -71,8 +73,13 @@ class LawLayout:
     def size(self) -> int:
         return sum(s for _, s in self.fields())
 
+    START_FIELDS = ("q2_0", "q2dot_0", "lam_0", "z1_off", "z2_off")
+
     def pack(self, **values) -> np.ndarray:
+        """θ from named values; the start-dependent fields (START_FIELDS) default to 0."""
         sl = self.slices()
+        for name in self.START_FIELDS:
+            values.setdefault(name, np.zeros(sl[name].stop - sl[name].start))
         missing = set(sl) - set(values)
         extra = set(values) - set(sl)
         if missing or extra:

@@ -16,7 +16,12 @@ the law starts at the measured state and blends into the task:
 ``S`` is the C³ smoothstep, so q2d_b is C³ (the law needs up to the fourth
 derivative through w0; the jump of the fourth derivative at t = T is bounded). So
 e_p(0) = ė_p(0) = 0 and the law's convergence after t = T is the paper's.
-With ``blend_T = 0`` the reference is the paper's exactly.
+The same weight blends the backstepping errors (step1.py, step2.py): the law uses
+``z1d_b = z1d − b(t) z̃1(0)`` and ``z2d_b = z2d − b(t) z̃2(0)``, so z̃1(0) = z̃2(0) = 0
+too. Without it a 20 % mass error alone leaves z̃1(0) ≈ 3.7 (G(φ0) ≠ G(φ) at the
+static start) and the law asks for ≈ 1.9·10³ N·m at t = 0 even on a blended
+reference. b is a known function of t, so its derivatives enter N0 and w0 exactly
+(AD), and b'(0) = 0. With ``blend_T = 0`` the reference is the paper's exactly.
 """
 
 from __future__ import annotations

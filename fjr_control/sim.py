@@ -88,8 +88,8 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None) -> tuple[
     rd = RunData(n, m, steps + 1, _meta(plant, ctrl, "sampled"))
     task = _Task(cv)
     o = sim.outputs()
-    ctrl.start(o.q[ind], o.qd[ind], o.lam)
     e_lam = np.zeros(m)
+    ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam]), o.t)
     tau = np.zeros(n)
     tau_prev = None
     t_wall = time.perf_counter()
@@ -176,7 +176,7 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
     dt = sim.dt
     steps = int(round(duration / dt))
     o = sim.outputs()
-    ctrl.start(o.q[ind], o.qd[ind], o.lam)
+    ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, np.zeros(m)]), o.t)
     cl = compile_function(build_closed_loop(plant, ctrl, substeps), compiled=compiled)
     cl.inputs[2][:] = sim.dist
     cl.inputs[3][:] = sim.p

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import casadi as cs
 
 from .reduced import PaperFrame
-from .reference import references
+from .reference import blend_weight, references
 
 __all__ = ["Step1", "step1"]
 
@@ -83,5 +83,6 @@ def step1(F: PaperFrame, th: dict) -> Step1:
     phi1 = (th["dphi_bar"] + th["eta1"]) * cs.tanh(rho * xi)
     phi0 = F.robot.unpack(F.p0)["masses"]
     z1d = Y @ (phi0 + phi1) + F.B - F.A.T @ X.lam + F.Tinv_T() @ (th["psi"] * s)
+    z1d = z1d - blend_weight(t, th["blend_T"]) * th["z1_off"]   # start blend (reference.py; ours)
     return Step1(q2d, q2d_dot, lamd, e_p, e_p_dot, lam_tilde, e_lam_dot, q_r, q_r_dot, s, rho, Y, xi,
                  phi1, z1d)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import casadi as cs
 
 from .reduced import PaperFrame
+from .reference import blend_weight
 from .step1 import Step1
 
 __all__ = ["Step2", "step2", "lie_derivative", "nominal_field"]
@@ -52,4 +53,5 @@ def step2(F: PaperFrame, s1: Step1, th: dict) -> Step2:
     z1_tilde = s1.z1d - F.z1
     N0 = lie_derivative(s1.z1d, F, f0)
     z2d = N0 + th["beta1"] * z1_tilde + F.T @ s1.s + (th["dN_bar"] + th["eta2"]) * cs.tanh(s1.rho * z1_tilde)
+    z2d = z2d - blend_weight(F.X.t, th["blend_T"]) * th["z2_off"]  # start blend (reference.py; ours)
     return Step2(f0, z1_tilde, N0, z2d)
