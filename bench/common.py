@@ -12,6 +12,9 @@ keeps the sample count and the extremes so a reader can judge the tail.
             work()
     print(summarize(t.samples_ns))
     write_results("mine", {"work": summarize(t.samples_ns)})   # bench/results/mine.json
+
+A script run as ``python bench/x.py`` puts the repo root on ``sys.path`` first (see
+bench_plant.py) so that ``bench.common`` and the source tree's packages import.
 """
 
 from __future__ import annotations
