@@ -80,8 +80,9 @@ CONTROLLER_SCHEMA = Schema("controller", [
          0.0, 1e6),
     _vec("beta2", [5.0, 5.0], "β2, step 3 (paper 5 I).", "", 0.0, 1e6),
     Param("Lambda", "double[]", [20.0], "Λ per independent joint (paper 20).", min=0.0, max=1e6),
-    Param("Lambda_lambda", "double[]", [10.0], "Λ_λ per constraint row (paper: open).", min=-1e6, max=1e6),
-    Param("alpha", "double[]", [10.0], "α, force filter pole, per row (paper: open).", min=0.0, max=1e6,
+    Param("Lambda_lambda", "double[]", [2.0], "Λ_λ per constraint row (paper: open; study: 2 — larger "
+          "makes the 1 kHz loop ring, see bench/results/study.json).", min=-1e6, max=1e6),
+    Param("alpha", "double[]", [2.0], "α, force filter pole, per row (paper: open; study: 2).", min=0.0, max=1e6,
           unit="1/s"),
     Param("force_filter_orientation", "string", "as_given",
           "'as_given': Λ_λ as written; 'auto': sign of Λ_λ set at start so that A1 Λ_λ < 0 (the force "
@@ -95,8 +96,13 @@ CONTROLLER_SCHEMA = Schema("controller", [
     _vec("dN_bar", [1.0, 1.0], "ΔN̄ per joint (paper: open).", "", 0.0, 1e9),
     _vec("dw_bar", [1.0, 1.0], "Δw̄ per joint (paper: open).", "", 0.0, 1e9),
     Param("u", "double", 1.0, "ρ(t) = min(u + v_ρ t, ρ_max): u (paper: open).", min=0.0, max=1e6),
-    Param("v_rho", "double", 1.0, "v_ρ (paper: open).", min=0.0, max=1e6, unit="1/s"),
-    Param("rho_max", "double", 100.0, "Cap on ρ (ours; paper: uncapped).", min=0.0, max=1e12),
+    Param("v_rho", "double", 20.0, "v_ρ (paper: open; study: 20, so ρ reaches its cap in 0.2 s).", min=0.0,
+          max=1e6, unit="1/s"),
+    Param("rho_max", "double", 5.0, "Cap on ρ (ours; paper: uncapped; study: 5 — above ~20 the 1 kHz torque "
+          "chatters or diverges).", min=0.0, max=1e12),
+    Param("nominal_acceleration", "string", "model",
+          "q̈2 in the nominal vector field f0 of N0, w0: 'model' = reduced dynamics (6) with φ0 (paper); "
+          "'reference' = q̈2d + Λ ė_p (ours; step2.py).", choices=("model", "reference")),
     Param("delta_weighted", "bool", False, "δ's tanh argument: false = E^T z̃2 (paper), true = "
           "E^T J_m0 K⁻¹ z̃2 (control_law.md §4)."),
     # references
@@ -191,6 +197,7 @@ def law_parameters(v: dict, part: Partition) -> dict:
         lamd_offset=v["reference.lambda_d.offset"], lamd_amp=v["reference.lambda_d.amplitude"],
         lamd_omega=v["reference.lambda_d.omega"], lamd_phase=v["reference.lambda_d.phase"],
         blend_T=v["start.blend_time_s"], delta_weighted=1.0 if v["delta_weighted"] else 0.0,
+        nominal_reference=1.0 if v["nominal_acceleration"] == "reference" else 0.0,
     )
 
 

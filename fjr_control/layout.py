@@ -59,7 +59,8 @@ class LawLayout:
             ("lam_0", m),
             ("z1_off", n),         # z̃1(0), z̃2(0) at the start, for the blend of z1d, z2d (paper order)
             ("z2_off", n),
-            ("delta_weighted", 1),  # 0: δ uses E^T z̃2 (paper); 1: E^T J_m0 K⁻¹ z̃2 (control_law.md §4)
+            ("delta_weighted", 1),
+            ("nominal_reference", 1),  # 0: f0's q̈2 from the model (paper); 1: q̈2d + Λ ė_p (step2.py)  # 0: δ uses E^T z̃2 (paper); 1: E^T J_m0 K⁻¹ z̃2 (control_law.md §4)
         ]
 
     def slices(self) -> dict[str, slice]:

@@ -23,12 +23,23 @@ from .step1 import Step1
 __all__ = ["Step2", "step2", "lie_derivative", "nominal_field"]
 
 
-def nominal_field(F: PaperFrame, s1: Step1):
-    """f0(X, t) in the layout of X = (q, q̇2, q_m, q̇_m, λ, e_λ)."""
+def nominal_field(F: PaperFrame, s1: Step1, th: dict):
+    """f0(X, t) in the layout of X = (q, q̇2, q_m, q̇_m, λ, e_λ).
+
+    The q̈2 component is, with ``nominal_reference`` = w ∈ {0, 1},
+    ``(1 − w) q̈2_model + w q̈2_r``: w = 0 is the paper's reduced dynamics (6) with φ0;
+    w = 1 (ours, an option) is the reference acceleration ``q̈2_r = q̈2d + Λ ė_p``
+    (the second block of q̇_r). With w = 1 the part of ż1d left to ΔN is
+    ``(∂z1d/∂q̇2)(q̈2 − q̈2_r) = −(∂z1d/∂q̇2) ṡ2``, which vanishes with the tracking
+    error, instead of the mass error's bias through M_⁻¹ that dominates ΔN with
+    w = 0 (control_law.md §5: |ΔN| ≈ (8, 100)).
+    """
     X = F.X
     n, m = X.n, X.m
+    w = th["nominal_reference"]
+    q2ddot = (1 - w) * F.q2ddot_nominal() + w * s1.q_r_dot[m:]
     return cs.vertcat(F.qdot,                      # q̇ = J q̇2 (ordinary order)
-                      F.q2ddot_nominal(),          # q̈2 from (6) with φ0
+                      q2ddot,                      # q̈2 (see above)
                       X.qmdot,                     # q̇_m measured
                       cs.SX.zeros(n),              # q̈_m: unused (z2d does not depend on q̇_m)
                       cs.SX.zeros(m),              # λ̇ = 0: unknown, in ΔN / Δw
@@ -49,7 +60,7 @@ class Step2:
 
 
 def step2(F: PaperFrame, s1: Step1, th: dict) -> Step2:
-    f0 = nominal_field(F, s1)
+    f0 = nominal_field(F, s1, th)
     z1_tilde = s1.z1d - F.z1
     N0 = lie_derivative(s1.z1d, F, f0)
     z2d = N0 + th["beta1"] * z1_tilde + F.T @ s1.s + (th["dN_bar"] + th["eta2"]) * cs.tanh(s1.rho * z1_tilde)
