@@ -64,11 +64,19 @@ def main():
     ap.add_argument("--config", default="config/paper_sane_start.yaml")
     ap.add_argument("--quick", action="store_true", help="a smaller grid")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--base", action="append", default=[], metavar="PARAM=YAML",
+                    help="controller override held through the study, e.g. nominal_acceleration=reference")
+    ap.add_argument("--fine", action="store_true",
+                    help="add a final stage refining ρ_max, ΔN̄, Λ_λ, α, Δφ̄ around the chosen point")
     ap.add_argument("--out", default="bench/results/study.json")
     a = ap.parse_args()
     t0 = time.time()
+    import yaml
     results = []
     base: dict = {}
+    for item in a.base:
+        k, _, v = item.partition("=")
+        base[k] = yaml.safe_load(v)
     with ProcessPoolExecutor(a.workers) as pool:
         if a.quick:
             g1 = {"v_rho": [1.0, 20.0], "rho_max": [10.0, 50.0], "dN_bar": [[1.0, 1.0], [20.0, 20.0]],
@@ -90,6 +98,15 @@ def main():
         r3 = sweep(a.config, base, g3, pool)
         results += [dict(r, stage=3) for r in r3]
         base.update({k: min(r3, key=score)[k] for k in g3})
+        if a.fine:
+            rm = base["rho_max"]
+            g4 = {"rho_max": sorted({rm * f for f in (0.6, 0.8, 1.0, 1.2, 1.4)}),
+                  "dN_bar": [[x, x] for x in (0.1, 0.3, 1.0)],
+                  "Lambda_lambda": [[x] for x in (1.0, 2.0, 3.0)], "alpha": [[x] for x in (1.0, 2.0, 4.0)],
+                  "dphi_bar": [[x, x] for x in (0.2, 0.3, 0.5)]}
+            r4 = sweep(a.config, base, g4, pool)
+            results += [dict(r, stage=4) for r in r4]
+            base.update({k: min(r4, key=score)[k] for k in g4})
     best = min(results, key=score)
     out = {"config": a.config, "tv_budget_Nm_per_s": TV_BUDGET, "targets": {"e_p_rad": 1e-3, "e_lam_N": 1e-2},
            "best": best, "chosen": base, "runs": results, "wall_time_s": time.time() - t0}
