@@ -18,7 +18,11 @@ from typing import Any, Callable
 
 import yaml
 
-__all__ = ["Param", "Schema", "ParameterError", "load_yaml_section"]
+__all__ = ["Param", "Schema", "ParameterError", "load_yaml_section", "ROS_NODE_PARAMETERS"]
+
+# Parameters every rclpy node declares itself; a parameter file may set them for any node
+# (``use_sim_time: true``), but they belong to no schema.
+ROS_NODE_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
 
 
 class ParameterError(ValueError):
@@ -171,7 +175,8 @@ def load_yaml_section(path: str | Path, node: str) -> dict:
 
     Accepts the keys rcl accepts for a node called ``node`` in any namespace:
     ``node``, ``/node``, ``/ns/node``, ``/**/node``, and the wildcard ``/**``
-    (applied first, so a node's own section wins).
+    (applied first, so a node's own section wins). rclpy's own node parameters
+    (``ROS_NODE_PARAMETERS``, e.g. ``use_sim_time``) are left out.
     """
     path = Path(path)
     try:
@@ -195,5 +200,5 @@ def load_yaml_section(path: str | Path, node: str) -> dict:
             continue
         if not isinstance(params, dict):
             raise ParameterError(f"{path}: section '{key}': 'ros__parameters' must be a mapping")
-        merged.update(flatten(params))
+        merged.update({k: v for k, v in flatten(params).items() if k not in ROS_NODE_PARAMETERS})
     return merged
