@@ -1,0 +1,112 @@
+"""A :class:`fjr_plant.params.Schema` on a ROS 2 node: declare, detect unknown, validate.
+
+Shared by the plant node (fjr_plant/node.py) and the controller node
+(fjr_control/node.py), so both accept exactly what the offline tools accept and report
+a bad parameter file in the same words:
+
+* :func:`declare_schema_parameters` — every schema parameter declared with a
+  ``ParameterDescriptor`` (description with unit, read_only, range for scalars); the
+  values of the parameter files / ``-p`` go through the schema's check first (so an
+  integer is fine for a double, and a bad value is reported in the schema's words);
+  a name in the overrides that the schema does not know raises
+  ``ParameterError("<node>: unknown parameter 'x' (did you mean 'y'?)")``. rclpy's own
+  parameters (``use_sim_time``, ...) are declared by the Node itself and are not ours
+  to check.
+* :func:`check_yaml_syntax` — a YAML syntax error in a ``--params-file`` reported with
+  its line and column before rcl reports it less clearly.
+* :func:`first_line` — an exception as one line, for the single stderr line of exit 2.
+
+ROS-only (imports rclpy's interfaces); the schemas themselves stay ROS-free.
+"""
+
+from __future__ import annotations
+
+import array
+import difflib
+import math
+
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+
+from .params import Param, ParameterError, Schema
+
+__all__ = ["parameter_descriptor", "plain", "declare_schema_parameters", "check_yaml_syntax", "first_line",
+           "EXIT_BAD_PARAMETERS"]
+
+EXIT_BAD_PARAMETERS = 2
+
+_ROS_TYPES = {
+    "double": ParameterType.PARAMETER_DOUBLE,
+    "int": ParameterType.PARAMETER_INTEGER,
+    "bool": ParameterType.PARAMETER_BOOL,
+    "string": ParameterType.PARAMETER_STRING,
+    "double[]": ParameterType.PARAMETER_DOUBLE_ARRAY,
+    "int[]": ParameterType.PARAMETER_INTEGER_ARRAY,
+    "string[]": ParameterType.PARAMETER_STRING_ARRAY,
+}
+_INT64 = (-(2 ** 63), 2 ** 63 - 1)
+
+
+def parameter_descriptor(p: Param) -> ParameterDescriptor:
+    """ROS descriptor of a schema parameter: type, description, read_only, scalar bounds."""
+    desc = p.description + (f" [{p.unit}]" if p.unit else "")
+    d = ParameterDescriptor(name=p.name, type=_ROS_TYPES[p.type], description=desc,
+                            additional_constraints=p.doc_range(), read_only=p.read_only)
+    if not p.is_array and (p.min is not None or p.max is not None):
+        if p.type == "double":
+            d.floating_point_range = [FloatingPointRange(
+                from_value=-math.inf if p.min is None else float(p.min),
+                to_value=math.inf if p.max is None else float(p.max), step=0.0)]
+        elif p.type == "int":
+            d.integer_range = [IntegerRange(
+                from_value=_INT64[0] if p.min is None else int(p.min),
+                to_value=_INT64[1] if p.max is None else int(p.max), step=1)]
+    return d
+
+
+def plain(value):
+    """Parameter value as the schema checks it (arrays as lists)."""
+    return list(value) if isinstance(value, (array.array, np.ndarray, tuple)) else value
+
+
+def declare_schema_parameters(node, schema: Schema) -> dict:
+    """Declare every parameter of ``schema`` on ``node``; return the validated values.
+
+    Raises ParameterError (naming the parameter) for an unknown name in the node's
+    parameter overrides, a bad value, or a failed cross-parameter check.
+    """
+    where = schema.node
+    given = {name: plain(p.value) for name, p in node._parameter_overrides.items()
+             if not node.has_parameter(name)}  # rclpy's own: use_sim_time, ...
+    for name in given:
+        if name not in schema.by_name:
+            close = difflib.get_close_matches(name, schema.by_name, n=1)
+            raise ParameterError(f"{where}: unknown parameter '{name}'"
+                                 + (f" (did you mean '{close[0]}'?)" if close else ""))
+    for p in schema.params:
+        value = p.check(given[p.name], where) if p.name in given else p.default
+        node.declare_parameter(p.name, value, parameter_descriptor(p), ignore_override=True)
+    return schema.validate({p.name: plain(node.get_parameter(p.name).value) for p in schema.params})
+
+
+def first_line(text) -> str:
+    return " ".join(str(text).split())
+
+
+def check_yaml_syntax(argv: list[str], where: str) -> None:
+    """Report a YAML syntax error in a --params-file before rcl does (with its position)."""
+    import yaml  # pyyaml: already a dependency of fjr_plant.params
+
+    for flag, path in zip(argv, argv[1:]):
+        if flag != "--params-file":
+            continue
+        try:
+            with open(path, encoding="utf-8") as fh:
+                yaml.safe_load(fh)
+        except OSError as e:
+            raise ParameterError(f"{where}: cannot read parameter file '{path}': {e.strerror}") from None
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            pos = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+            problem = getattr(e, "problem", None) or first_line(e)
+            raise ParameterError(f"{where}: malformed YAML in parameter file '{path}': {problem}{pos}") from None
