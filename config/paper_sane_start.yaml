@@ -1,0 +1,90 @@
+# The paper's §4 simulation (config/paper.yaml) with a sane start: the same plant and the
+# same controller, except for the three keys under "sane start" at the end of the
+# controller section (ours, not the paper's). This is the file `make demo` runs.
+#
+#   ros2 run fjr plant --ros-args --params-file config/paper_sane_start.yaml
+#   ros2 run fjr controller --ros-args --params-file config/paper_sane_start.yaml
+#
+# Keep everything else identical to paper.yaml: test/test_controller_node.py checks that
+# the two files differ in exactly those three keys.
+
+/**/plant:
+  ros__parameters:
+    joint_names: [shoulder, elbow]                        # paper §4: two links (names ours)
+    rotor_joint_names: [shoulder_rotor, elbow_rotor]      # ours: names of the two rotors
+    link_lengths: [1.0, 1.0]                              # paper §4: a1 = a2 = 1 (m)
+    link_masses: [1.0, 1.0]                               # paper §4: m1 = m2 = 1 (kg), the true masses
+    gravity: 9.8                                          # paper §4: g = 9.8 m/s²
+    joint_stiffness: [20.0, 20.0]                         # paper §4: K = diag(20, 20) (N·m/rad)
+    rotor_inertia: [0.5, 0.5]                             # paper §4: J_m = diag(0.5, 0.5) (kg·m²)
+    constraint:
+      kind: line                                          # paper §4: the constraint x = 1 is a line
+      normal_angle: 0.0                                   # paper §4: normal along +x (the wall x = 1)
+      offset: 1.0                                         # paper §4: x = 1 (m)
+      dependent_joints: [1]                               # paper §4: q1 (dependent) is the elbow, q2 the shoulder (control_law.md §1)
+    initial:
+      joint_positions: [0.5, -2.0]                        # paper §4: q2(0) = 0.5 is the shoulder; -2.0 ours: Newton guess for the elbow → −1.948, elbow down, the branch where the paper's law is stable (fjr_control/step1.py)
+      independent_velocities: [0.0]                       # paper §4: q̇2(0) = 0
+      rotor: static                                       # ours: the paper gives no rotor state; start at rest in equilibrium
+      contact_force: [5.0]                                # ours: λ(0) = 5 N = λd(0) = 5 + sin(0) of paper §4
+    rate_hz: 1000.0                                       # ours: 1 ms control period (the paper gives none)
+    substeps: 4                                           # ours: 4 RK4 sub-steps per period (drift at round-off, test_simulator.py)
+    timing_mode: lockstep                                 # ours: repeatable runs, the plant waits for each command
+
+# The controller (fjr_control/node.py; CONTROLLER_SCHEMA in fjr_control/controller_config.py).
+# Joint-space gains are per joint in ordinary order [shoulder, elbow]; the paper writes
+# them in its (q1, q2) = (elbow, shoulder) order.
+/**/controller:
+  ros__parameters:
+    use_sim_time: true                                    # ours: the lockstep plant publishes /clock and stamps with sim time
+    joint_names: [shoulder, elbow]                        # ours: as the plant's
+    rotor_joint_names: [shoulder_rotor, elbow_rotor]      # ours: as the plant's
+    # nominal model (what the controller believes)
+    link_lengths: [1.0, 1.0]                              # paper §4: a1 = a2 = 1 (m), known
+    gravity: 9.8                                          # paper §4: g = 9.8 m/s²
+    link_mass_estimates: [1.2, 1.2]                       # paper §4: φ0, estimated masses 1.2 against the true 1 (kg)
+    joint_stiffness: [20.0, 20.0]                         # paper §4: K = diag(20, 20) (N·m/rad), nominal
+    rotor_inertia: [0.5, 0.5]                             # paper §4: J_m0 = diag(0.5, 0.5) (kg·m²), nominal
+    constraint:
+      kind: line                                          # paper §4: the wall x = 1, exactly known (Assumption 2)
+      normal_angle: 0.0                                   # paper §4: normal along +x
+      offset: 1.0                                         # paper §4: x = 1 (m)
+      dependent_joints: [1]                               # paper §4: q1 (dependent) is the elbow
+    # gains
+    psi: [20.0, 20.0]                                     # paper §4: ψ = 20 I
+    beta1: [35.0, 30.0]                                   # paper §4: β1 = diag(30, 35) in its (elbow, shoulder) order
+    beta2: [5.0, 5.0]                                     # paper §4: β2 = 5 I
+    Lambda: [20.0]                                        # paper §4: Λ = 20
+    eta1: [0.001, 0.001]                                  # paper §4: η = 0.001
+    eta2: [0.001, 0.001]                                  # paper §4: η = 0.001
+    eta3: [0.001, 0.001]                                  # paper §4: η = 0.001
+    eta4: [0.001, 0.001]                                  # paper §4: η = 0.001
+    Lambda_lambda: [10.0]                                 # ours: provisional, see the study
+    alpha: [10.0]                                         # ours: provisional, see the study
+    dphi_bar: [0.3, 0.3]                                  # ours: provisional, see the study
+    dN_bar: [1.0, 1.0]                                    # ours: provisional, see the study
+    dw_bar: [1.0, 1.0]                                    # ours: provisional, see the study
+    u: 1.0                                                # ours: provisional, see the study
+    v_rho: 1.0                                            # ours: provisional, see the study
+    rho_max: 100.0                                        # ours: provisional, see the study
+    nominal_acceleration: model                           # ours: the paper's law (q̈2 of f0 from the reduced dynamics (6) with φ0; step2.py)
+    delta_weighted: false                                 # ours: the paper's law (δ's tanh of E^T z̃2)
+    force_filter_orientation: as_given                    # ours: Λ_λ as written; a wrong sign stops start-up (step1.py)
+    # references
+    reference:
+      q2d:
+        offset: [0.7853981633974483]                      # paper §4: q2d = π/4 + (π/24) sin(πt)
+        amplitude: [0.1308996938995747]                   # paper §4: π/24
+        omega: [3.141592653589793]                        # paper §4: π (rad/s)
+        phase: [0.0]                                      # paper §4: no phase
+      lambda_d:
+        offset: [5.0]                                     # paper §4: λd = 5 + sin(πt) (N)
+        amplitude: [1.0]                                  # paper §4: 1 N
+        omega: [3.141592653589793]                        # paper §4: π (rad/s)
+        phase: [0.0]                                      # paper §4: no phase
+    # sane start (ours): blend the references and the backstepping errors from the measured
+    # state over 1 s (fjr_control/reference.py), and limit the torque and its rate
+    start:
+      blend_time_s: 1.0                                   # ours: 1 s start blend (paper: 0, a step at t = 0)
+    torque_limit: [200.0, 200.0]                          # ours: |τ_i| ≤ 200 N·m
+    torque_rate_limit: [20000.0, 20000.0]                 # ours: |τ̇_i| ≤ 2·10⁴ N·m/s (20 N·m per 1 ms period)
