@@ -173,10 +173,13 @@ def closed_loop_samples():
     X0 = np.concatenate([rd["q"][0], rd["qd"][0][ind], rd["qm"][0], rd["qmd"][0], rd["lam"][0], rd["e_lam"][0]])
     ctrl.start(X0, float(rd["t"][0]))                             # as fjr-sim does
     samples = []
-    for k in (200, 500, 800, 1250):   # 0.2, 0.5, 0.8 s (blend on), 1.25 s (blend over)
+    T_b = float(cv["start.blend_time_s"])
+    for k in (200, 500, 800, 1250):   # 0.2, 0.5, 0.8 s (blend on, with the 1 s blend), 1.25 s
+        if abs(rd["t"][k] - T_b) < 0.01:
+            k += 20                   # keep the stencil off the end of the blend
         x = np.concatenate([rd["q"][k], rd["q2dot"][k], rd["qm"][k], rd["qmd"][k], rd["lam"][k], rd["e_lam"][k]])
         samples.append((float(rd["t"][k]), x, float(rd["V3"][k])))
-    return ctrl.law.theta.copy(), ctrl.law.p0.copy(), samples, float(cv["start.blend_time_s"])
+    return ctrl.law.theta.copy(), ctrl.law.p0.copy(), samples, T_b
 
 
 # --------------------------------------------------------------------------- N0, w0 by FD
