@@ -87,7 +87,7 @@ def main():
                   "dw_bar": [[1.0, 1.0], [10.0, 10.0], [100.0, 100.0]]}
         r1 = sweep(a.config, base, g1, pool)
         results += [dict(r, stage=1) for r in r1]
-        base = {k: min(r1, key=score)[k] for k in g1}
+        base.update({k: min(r1, key=score)[k] for k in g1})
         g2 = {"Lambda_lambda": [[2.0], [5.0], [10.0], [20.0], [40.0]], "alpha": [[2.0], [10.0], [30.0]]}
         if a.quick:
             g2 = {"Lambda_lambda": [[5.0], [10.0], [20.0]], "alpha": [[10.0]]}

@@ -167,16 +167,29 @@ class Controller:
         self.law.set_parameters(self.layout.pack(**th), self.law.p0)
 
     def limit(self, tau_raw: np.ndarray, tau_prev: np.ndarray | None, dt: float, out: np.ndarray) -> np.ndarray:
-        """Saturate, then rate-limit against the previous command (in place into ``out``)."""
-        np.clip(tau_raw, -self.torque_limit, self.torque_limit, out=out)
-        if tau_prev is not None and dt > 0:
-            r = self.torque_rate_limit
-            on = r > 0
-            if np.any(on):
-                lo = tau_prev - r * dt
-                hi = tau_prev + r * dt
-                out[on] = np.clip(out[on], lo[on], hi[on])
+        """Saturate, then rate-limit against the previous command (in place into ``out``).
+
+        Allocation-free: the rate bound r·dt is clipped elementwise; joints with the
+        rate limit off (r = 0) carry an infinite bound.
+        """
+        np.minimum(tau_raw, self.torque_limit, out=out)
+        np.maximum(out, self._neg_limit, out=out)
+        if tau_prev is not None and dt > 0 and self._rate_on:
+            np.multiply(self._rate, dt, out=self._step)
+            np.subtract(tau_prev, self._step, out=self._lo)
+            np.add(tau_prev, self._step, out=self._hi)
+            np.minimum(out, self._hi, out=out)
+            np.maximum(out, self._lo, out=out)
         return out
+
+    def __post_init__(self):
+        r = np.asarray(self.torque_rate_limit, float)
+        self._rate_on = bool(np.any(r > 0))
+        self._neg_limit = -np.asarray(self.torque_limit, float)
+        self._rate = np.where(r > 0, r, np.inf)
+        self._step = np.zeros_like(r)
+        self._lo = np.zeros_like(r)
+        self._hi = np.zeros_like(r)
 
     def safe_command(self, q, qm, qmd) -> np.ndarray:
         K = np.asarray(self.values["joint_stiffness"])
