@@ -59,14 +59,14 @@
     eta2: [0.001, 0.001]                                  # paper §4: η = 0.001
     eta3: [0.001, 0.001]                                  # paper §4: η = 0.001
     eta4: [0.001, 0.001]                                  # paper §4: η = 0.001
-    Lambda_lambda: [10.0]                                 # ours: provisional, see the study
-    alpha: [10.0]                                         # ours: provisional, see the study
-    dphi_bar: [0.3, 0.3]                                  # ours: provisional, see the study
-    dN_bar: [1.0, 1.0]                                    # ours: provisional, see the study
-    dw_bar: [1.0, 1.0]                                    # ours: provisional, see the study
-    u: 1.0                                                # ours: provisional, see the study
-    v_rho: 1.0                                            # ours: provisional, see the study
-    rho_max: 100.0                                        # ours: provisional, see the study
+    Lambda_lambda: [2.0]                                  # ours (study, bench/results/study.json): 10 rings at 1 kHz (torque TV 29 N·m/s), 2 is smooth (6.9) with λ̃ 9.8e-3 N
+    alpha: [2.0]                                          # ours (study): force filter pole; 10 and 30 raise the [5,10] s force error 3-7×
+    dphi_bar: [0.3, 0.3]                                  # ours (study): covers |Δφ| = 0.2 kg; 0.1 does not (e_p ×4), 0.6 gains nothing
+    dN_bar: [1.0, 1.0]                                    # ours (study): bounds that cover the measured |ΔN| (≈ 8–100) make the 1 kHz torque chatter (TV ≥ 2400 N·m/s)
+    dw_bar: [1.0, 1.0]                                    # ours (study): 1 to 300 change the errors by < 2 %
+    u: 1.0                                                # ours: ρ(0) = 1, gentle robust terms at the start
+    v_rho: 20.0                                           # ours (study): ρ reaches its cap in 0.2 s
+    rho_max: 5.0                                          # ours (study): cap on ρ; 20 and above chatter or diverge at 1 kHz
     nominal_acceleration: model                           # ours: the paper's law (q̈2 of f0 from the reduced dynamics (6) with φ0; step2.py)
     delta_weighted: false                                 # ours: the paper's law (δ's tanh of E^T z̃2)
     force_filter_orientation: as_given                    # ours: Λ_λ as written; a wrong sign stops start-up (step1.py)
