@@ -14,9 +14,16 @@
     link_mass_estimates: [1.2, 1.2]      # paper: estimates 1.2 against true 1.0
     # --- named departures from the printed law (each an option, paper value in brackets)
     nominal_acceleration: reference      # [model] f0 uses q̈2d + Λ ė_p instead of M_⁻¹(…) with φ0 (step2.py)
-    rho_max: 3.5                         # [uncapped] cap on ρ; the sweep's smooth optimum
-    dN_bar: [0.3, 0.3]                   # [open] ΔN̄; larger bounds make the 1 kHz torque chatter
-    dw_bar: [1.0, 1.0]                   # [open]
+    # --- open parameters, chosen by bench/study.py --base nominal_acceleration=reference --fine
+    #     (bench/results/study_reference.json) and a last probe of ρ_max
+    v_rho: 20.0                          # ρ reaches its cap in 0.2 s
+    rho_max: 4.3                         # [uncapped] below the chatter cliff at ρ·Δφ̄ ≈ 1.4–1.5 (ρ_max 4.6: 1.01e-3 rad but
+                                         #   1 % from the cliff; 5.0: TV 110 N·m/s; Δφ̄ 0.45 at ρ 4.3 diverges)
+    dphi_bar: [0.3, 0.3]                 # covers |Δφ| = 0.2 kg
+    dN_bar: [0.3, 0.3]                   # larger bounds make the 1 kHz torque chatter
+    dw_bar: [1.0, 1.0]
+    Lambda_lambda: [1.0]                 # smaller force-filter gain: less λ̇ in ΔN, λ̃ 2.8e-3 N
+    alpha: [1.0]
     # --- sane start (ours): reference and backstepping errors blended from the measured state
     start:
       blend_time_s: 1.0
