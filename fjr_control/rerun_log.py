@@ -1,0 +1,636 @@
+"""Rerun logging of a closed-loop run: one code path for the live recorder and offline runs.
+
+ROS-free. :class:`RunLogger` takes plain numbers and arrays (never ROS messages); the
+recorder node (``fjr_control.recorder_node``) converts messages and calls it once per
+message, :func:`log_run` calls it on a whole :class:`fjr_control.rundata.RunData`.
+Both therefore write the same entity paths, timelines and blueprint.
+
+Entity paths (they mirror the topics, relative names, and the joint names)
+---------------------------------------------------------------------------
+Every time series is a ``rr.Scalars`` entity with one value per row and a static
+``rr.SeriesLines`` whose ``names`` labels the series (the joint name for joint-space
+series)::
+
+    joint_states/{position,velocity,effort}/<joint>     link joints then rotor joints
+    contact_wrench/force/{x,y}                          surface on the end effector, N
+    constraint_state/{multipliers,residual,velocity_residual}/<i>     i = constraint row
+    constraint_state/applied_torque/<rotor>
+    constraint_state/{refused_commands,command_timeouts,safe_torque_active}   (live only)
+    effort_controller/commands/<rotor>                  τ commanded, N·m
+    controller/state/<field>/<joint or i>               ControllerState arrays, see below
+    controller/state/{rho,v3,compute_time_s}
+    controller/state/{status,refused_states,stale_events,deadline_misses}     (live only)
+    arm                                   static Transform3D: y mirrored (2D views are y-down)
+    arm/surface                           static LineStrips2D, the line n·x = d
+    arm/links, arm/joints, arm/rotors, arm/contact_force, arm/reference, arm/desired_force
+
+``controller/state`` fields and their index names: ``q2d``, ``q2d_dot``, ``e_p``,
+``e_p_dot`` by independent joint name; ``lambda_d``, ``lambda_measured``,
+``lambda_tilde``, ``e_lambda`` and ``s`` by index (``s`` in the paper's order
+[e_λ; ė_p + Λ e_p]); ``z1_tilde``, ``z2_tilde`` by joint name (ordinary order, as the law
+outputs them); ``tau_raw``, ``tau`` by rotor name. ``q2d_dot`` is not a field of
+ControllerState: live, the recorder derives it as ``e_p_dot + q̇2`` with q̇2 from the
+joint state the command answered (``state_stamp``); offline it is RunData's ``q2d_dot``.
+"(live only)" entities have no RunData column; :data:`LIVE_ONLY` lists them.
+
+Timelines
+---------
+``sim_time`` (duration, from each message's header stamp; exact to the ns) on every
+entity. ``effort_controller/commands`` carries no stamp: it is logged at the stamp of the
+latest joint state received before it (without ``sim_time`` if there was none yet) and on
+the sequence timeline ``command_index`` (0, 1, 2, … in order of arrival).
+
+Batching
+--------
+``rr.log`` costs ≈ 40 µs per call here; the recorder sees ≈ 50 series × 1 kHz, which
+per-message logging could not keep up with. So every method appends one row to its
+topic's column buffer and :meth:`RunLogger.flush` sends each buffer as one Arrow record
+batch (``RecordingStream.send_record_batch``, columns tagged with the ``rerun:*`` field
+metadata of ``rr.Scalars``; one chunk per entity, ≈ 60 µs per entity and flush, against
+≈ 150–190 µs with ``rr.send_columns``; the arm goes through ``rr.send_columns``). The
+recorder flushes on a wall-clock timer (``flush_period_s``); :func:`log_run` once at
+the end. What a viewer sees live thus lags by at most one flush period; nothing is
+dropped or resampled.
+
+The 2D arm (``arm/…``)
+----------------------
+Planar serial arm, angles cumulative: tip_i = Σ_{j≤i} a_j (cos φ_j, sin φ_j),
+φ_j = q_1 + … + q_j. ``arm/links`` is the strip base → tips, ``arm/joints`` the base and
+joint points. ``arm/rotors``: at each joint a tick of length ``0.3 a_i`` at angle
+``φ_{i−1} + q_i + deflection_scale (q_m,i − q_i)``, so its angle to link i is the scaled
+spring deflection. ``arm/contact_force``: the surface's force on the end effector,
+``force_arrow_scale`` m/N, from the end effector. ``arm/reference``: the end effector at
+the reference — the independent joints at q2d and the dependent ones solved (Newton,
+from the measured angles) so that the end effector is on the line; not drawn if that
+fails. ``arm/desired_force``: the desired surface force −n λd at the reference point.
+Only a one-row line constraint (the paper's wall) is drawn.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
+
+__all__ = ["Geometry", "RunLogger", "log_run", "make_blueprint", "TIMELINE", "COMMAND_TIMELINE",
+           "LIVE_ONLY", "CONTROLLER_ARRAY_FIELDS", "CONTROLLER_SCALAR_FIELDS", "stamp_ns"]
+
+TIMELINE = "sim_time"
+COMMAND_TIMELINE = "command_index"
+
+# ControllerState arrays → how their entries are named: "independent" joint names,
+# "joints" (all, ordinary order), "rotors", or "index" (0, 1, ...).
+CONTROLLER_ARRAY_FIELDS = {
+    "q2d": "independent", "q2d_dot": "independent", "e_p": "independent", "e_p_dot": "independent",
+    "lambda_d": "index", "lambda_measured": "index", "lambda_tilde": "index", "e_lambda": "index",
+    "s": "index", "z1_tilde": "joints", "z2_tilde": "joints", "tau_raw": "rotors", "tau": "rotors",
+}
+CONTROLLER_SCALAR_FIELDS = ("rho", "v3", "compute_time_s", "status", "refused_states", "stale_events",
+                            "deadline_misses")
+CONSTRAINT_COUNTERS = ("refused_commands", "command_timeouts", "safe_torque_active")
+
+# Entities the live recorder writes and RunData has no column for.
+LIVE_ONLY = tuple([f"/constraint_state/{c}" for c in CONSTRAINT_COUNTERS]
+                  + [f"/controller/state/{c}" for c in ("status", "refused_states", "stale_events",
+                                                         "deadline_misses")])
+
+_BLUE, _RED, _GREEN, _GREY, _ORANGE = (31, 119, 180), (214, 39, 40), (44, 160, 44), (120, 120, 120), (255, 127, 14)
+_PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189), (140, 86, 75), (227, 119, 194)]
+
+
+def stamp_ns(sec: int, nanosec: int) -> int:
+    """A builtin_interfaces/Time as integer nanoseconds (exact)."""
+    return int(sec) * 1_000_000_000 + int(nanosec)
+
+
+# --------------------------------------------------------------------------- geometry
+@dataclass(frozen=True)
+class Geometry:
+    """What the arm drawing and the entity names need to know about the robot.
+
+    ``dependent_joints``: ordinary indices of the dependent joints q1 (the paper's demo:
+    the elbow, ``(1,)``); the others are the independent q2, in ordinary order.
+    """
+
+    joint_names: tuple[str, ...] = ("shoulder", "elbow")
+    rotor_names: tuple[str, ...] = ("shoulder_rotor", "elbow_rotor")
+    link_lengths: tuple[float, ...] = (1.0, 1.0)
+    normal_angle: float = 0.0
+    offset: float = 1.0
+    dependent_joints: tuple[int, ...] = (1,)
+
+    def __post_init__(self):
+        n = len(self.joint_names)
+        for name in ("joint_names", "rotor_names", "link_lengths", "dependent_joints"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        if len(self.rotor_names) != n or len(self.link_lengths) != n:
+            raise ValueError(f"geometry: {n} joints need {n} rotor names and {n} link lengths, got "
+                             f"{len(self.rotor_names)} and {len(self.link_lengths)}")
+        if not all(0 <= i < n for i in self.dependent_joints) or not 0 < len(self.dependent_joints) < n:
+            raise ValueError(f"geometry: dependent joints {list(self.dependent_joints)} must be fewer "
+                             f"than {n} indices in [0, {n})")
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def m(self) -> int:
+        return len(self.dependent_joints)
+
+    @property
+    def independent_joints(self) -> list[int]:
+        return [i for i in range(self.n) if i not in self.dependent_joints]
+
+    @property
+    def independent_names(self) -> list[str]:
+        return [self.joint_names[i] for i in self.independent_joints]
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Unit normal n = (cos θ, sin θ) of the line n·x = d, pointing into the surface."""
+        return np.array([math.cos(self.normal_angle), math.sin(self.normal_angle)])
+
+    @property
+    def reach(self) -> float:
+        return float(sum(self.link_lengths))
+
+    @classmethod
+    def from_meta(cls, meta: Mapping) -> "Geometry":
+        """From RunData.meta (keys joint_names, rotor_joint_names, link_lengths,
+        constraint.normal_angle, constraint.offset, dependent_joints)."""
+        return cls(joint_names=tuple(meta.get("joint_names", cls.joint_names)),
+                   rotor_names=tuple(meta.get("rotor_joint_names", cls.rotor_names)),
+                   link_lengths=tuple(float(a) for a in meta.get("link_lengths", cls.link_lengths)),
+                   normal_angle=float(meta.get("constraint.normal_angle", cls.normal_angle)),
+                   offset=float(meta.get("constraint.offset", cls.offset)),
+                   dependent_joints=tuple(int(i) for i in meta.get("dependent_joints", cls.dependent_joints)))
+
+    def points(self, q) -> np.ndarray:
+        """Base and link tips, (n+1, 2): forward kinematics, angles cumulative."""
+        phi = np.cumsum(np.asarray(q, float)[: self.n])
+        a = np.asarray(self.link_lengths)
+        out = np.zeros((self.n + 1, 2))
+        out[1:, 0] = np.cumsum(a * np.cos(phi))
+        out[1:, 1] = np.cumsum(a * np.sin(phi))
+        return out
+
+    def sigma(self, q) -> float:
+        """σ(q) = d − n·x_ee (≥ 0 on the robot's side)."""
+        return float(self.offset - self.normal @ self.points(q)[-1])
+
+    def surface_points(self) -> np.ndarray:
+        """Two points of the line n·x = d, far enough apart to cross the whole view."""
+        n = self.normal
+        t = np.array([-n[1], n[0]])
+        half = 2.0 * self.reach + abs(self.offset)
+        p0 = self.offset * n
+        return np.stack([p0 - half * t, p0 + half * t])
+
+    def reference_configuration(self, q2d, q_guess, *, tol: float = 1e-10, iters: int = 30):
+        """Joint angles with the independent joints at ``q2d`` and the end effector on the
+        line (Newton on the dependent joint from ``q_guess``), or None (no solution found,
+        or more than one constraint row)."""
+        if self.m != 1:
+            return None
+        q = np.array(q_guess, float)[: self.n].copy()
+        q[self.independent_joints] = np.asarray(q2d, float)
+        j = self.dependent_joints[0]
+        a = np.asarray(self.link_lengths)
+        nrm = self.normal
+        for _ in range(iters):
+            sig = self.sigma(q)
+            if abs(sig) < tol:
+                return q
+            phi = np.cumsum(q)
+            # ∂x_ee/∂q_j = Σ_{i ≥ j} a_i (−sin φ_i, cos φ_i)
+            dx = np.array([-(a[j:] * np.sin(phi[j:])).sum(), (a[j:] * np.cos(phi[j:])).sum()])
+            dsig = -float(nrm @ dx)
+            if abs(dsig) < 1e-12:
+                return None
+            q[j] -= sig / dsig
+        return q if abs(self.sigma(q)) < 1e-8 else None
+
+
+# --------------------------------------------------------------------------- paths
+def _names(kind: str, geo: Geometry, length: int) -> list[str]:
+    """Index names for a ControllerState array; indices if the length does not fit."""
+    names = {"independent": geo.independent_names, "joints": list(geo.joint_names),
+             "rotors": list(geo.rotor_names)}.get(kind)
+    if names is None or len(names) != length:
+        return [str(i) for i in range(length)]
+    return names
+
+
+def joint_state_paths(field_name: str, names: Sequence[str]) -> list[str]:
+    return [f"joint_states/{field_name}/{nm}" for nm in names]
+
+
+# --------------------------------------------------------------------------- buffers
+_SCALARS = rr.Scalars.descriptor_scalars()
+_TIME_FIELD = pa.field(TIMELINE, pa.duration("ns"))
+_SEQ_FIELD = pa.field(COMMAND_TIMELINE, pa.int64())
+
+
+def _scalar_field(i: int, path: str) -> pa.Field:
+    """An Arrow column that Chunk.from_record_batch reads as rr.Scalars of entity ``path``."""
+    return pa.field(f"c{i}", pa.list_(pa.float64()), metadata={
+        "rerun:kind": "data", "rerun:entity_path": "/" + path.lstrip("/"),
+        "rerun:archetype": _SCALARS.archetype, "rerun:component": _SCALARS.component,
+        "rerun:component_type": _SCALARS.component_type})
+
+
+class _Columns:
+    """Rows of one group of scalar entities that share their time stamps (one topic).
+
+    Sent as one Arrow record batch (``send_record_batch``: one chunk per entity), which
+    costs ≈ 60 µs per entity against ≈ 150–190 µs for ``send_columns`` per entity.
+    """
+
+    __slots__ = ("paths", "t", "seq", "rows", "_schemas", "_data_fields")
+
+    def __init__(self, paths: list[str]):
+        self.paths = paths
+        self.t: list = []      # ns, or None for rows without sim_time
+        self.seq: list = []    # command_index, for command groups
+        self.rows: list = []
+        self._data_fields = [_scalar_field(i, p) for i, p in enumerate(paths)]
+        self._schemas: dict = {}
+
+    def send(self, rec: rr.RecordingStream) -> int:
+        n = len(self.rows)
+        if not n:
+            return 0
+        has_t = self.t[0] is not None
+        has_seq = bool(self.seq)
+        schema = self._schemas.get((has_t, has_seq))
+        if schema is None:
+            schema = self._schemas[(has_t, has_seq)] = pa.schema(
+                ([_TIME_FIELD] if has_t else []) + ([_SEQ_FIELD] if has_seq else []) + self._data_fields)
+        cols, index = [], []
+        if has_t:
+            cols.append(pa.array(self.t, type=pa.duration("ns")))
+            index.append(TIMELINE)
+        if has_seq:
+            cols.append(pa.array(self.seq, type=pa.int64()))
+            index.append(COMMAND_TIMELINE)
+        values = np.asarray(self.rows, dtype=np.float64).reshape(n, len(self.paths))
+        offsets = pa.array(np.arange(n + 1, dtype=np.int32))
+        cols += [pa.ListArray.from_arrays(offsets, pa.array(values[:, j])) for j in range(len(self.paths))]
+        rec.send_record_batch(pa.RecordBatch.from_arrays(cols, schema=schema), index=index)
+        self.t, self.seq, self.rows = [], [], []
+        return n
+
+
+@dataclass
+class _ArmBuffer:
+    t: list = field(default_factory=list)
+    links: list = field(default_factory=list)
+    joints: list = field(default_factory=list)
+    rotors: list = field(default_factory=list)
+    force_t: list = field(default_factory=list)
+    force_origin: list = field(default_factory=list)
+    force_vec: list = field(default_factory=list)
+    ref_t: list = field(default_factory=list)
+    ref_point: list = field(default_factory=list)
+    ref_force: list = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- logger
+class RunLogger:
+    """Logs one run to a ``rr.RecordingStream`` (see the module docstring for the layout).
+
+    Times ``t_ns`` are integer nanoseconds of sim time (a message's header stamp). Rows
+    are buffered until :meth:`flush` (or until a group holds ``max_rows`` rows).
+    """
+
+    def __init__(self, recording: rr.RecordingStream, geometry: Geometry, *,
+                 force_arrow_scale: float = 0.05, deflection_scale: float = 1.0, max_rows: int = 5000):
+        self.rec = recording
+        self.geo = geometry
+        self.force_arrow_scale = float(force_arrow_scale)
+        self.deflection_scale = float(deflection_scale)
+        self.max_rows = int(max_rows)
+        self._groups: dict = {}
+        self._styled: set[str] = set()
+        self._arm = _ArmBuffer()
+        self._last_state_t: int | None = None
+        # for q2d_dot = e_p_dot + q̇2(state_stamp): recent independent velocities by stamp
+        self._q2dot_by_stamp: OrderedDict[int, list] = OrderedDict()
+        self._ind_idx_by_names: dict = {}
+        self._names_cache: dict = {}
+        self.values_logged = 0
+        self._log_static()
+
+    # -- statics ------------------------------------------------------------------------
+    def _log_static(self) -> None:
+        rec = self.rec
+        # 2D views draw y down (rerun-io/rerun#1387): mirror y once so the arm is drawn y-up.
+        rec.log("arm", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+        rec.log("arm/surface", rr.LineStrips2D([self.geo.surface_points()], colors=[_GREY], radii=0.01,
+                                               labels=["n·x = d"]), static=True)
+
+    def _group(self, key, series: list[tuple[str, str, tuple]]) -> _Columns:
+        """A new group of (path, label, color) series, their SeriesLines logged once."""
+        g = self._groups[key] = _Columns([p for p, _, _ in series])
+        for path, label, color in series:
+            if path not in self._styled:
+                self._styled.add(path)
+                self.rec.log(path, rr.SeriesLines(names=label, colors=[color]), static=True)
+        return g
+
+    def _add(self, g: _Columns, t_ns, values, seq=None) -> None:
+        g.t.append(t_ns)
+        if seq is not None:
+            g.seq.append(seq)
+        g.rows.append(values)
+        self.values_logged += len(values)
+        if len(g.rows) >= self.max_rows:
+            g.send(self.rec)
+
+    def _index_names(self, kind: str, length: int) -> list[str]:
+        key = (kind, length)
+        names = self._names_cache.get(key)
+        if names is None:
+            names = self._names_cache[key] = _names(kind, self.geo, length)
+        return names
+
+    # -- topics ---------------------------------------------------------------------------
+    def joint_state(self, t_ns: int, positions, velocities, efforts, names: Sequence[str]) -> None:
+        """sensor_msgs/JointState: each non-empty field of len(names) → one row per joint."""
+        names = tuple(names)
+        nn = len(names)
+        fields = tuple(f for f, v in (("position", positions), ("velocity", velocities), ("effort", efforts))
+                       if v is not None and len(v))
+        key = ("js", names, fields)
+        g = self._groups.get(key)
+        if g is None:
+            for f, v in (("position", positions), ("velocity", velocities), ("effort", efforts)):
+                if f in fields and len(v) != nn:
+                    raise ValueError(f"joint_states: {f} has {len(v)} entries for {nn} names")
+            g = self._group(key, [(p, nm, _PALETTE[i % len(_PALETTE)]) for f in fields
+                                  for i, (p, nm) in enumerate(zip(joint_state_paths(f, names), names))])
+        row = []
+        for f, v in (("position", positions), ("velocity", velocities), ("effort", efforts)):
+            if f in fields:
+                if len(v) != nn:
+                    raise ValueError(f"joint_states: {f} has {len(v)} entries for {nn} names")
+                row.extend(v)
+        self._add(g, t_ns, row)
+        self._last_state_t = t_ns
+        if "velocity" in fields:
+            idx = self._ind_idx_by_names.get(names)
+            if idx is None:
+                ind = self.geo.independent_names
+                idx = self._ind_idx_by_names[names] = (
+                    [names.index(j) for j in ind] if all(j in names for j in ind) else [])
+            if idx:
+                self._q2dot_by_stamp[t_ns] = [velocities[i] for i in idx]
+                if len(self._q2dot_by_stamp) > 4000:
+                    self._q2dot_by_stamp.popitem(last=False)
+
+    def wrench(self, t_ns: int, force_xy) -> None:
+        """geometry_msgs/WrenchStamped: the surface's force on the end effector (x, y)."""
+        g = self._groups.get("wrench") or self._group(
+            "wrench", [("contact_wrench/force/x", "F_x", _BLUE), ("contact_wrench/force/y", "F_y", _ORANGE)])
+        self._add(g, t_ns, [float(force_xy[0]), float(force_xy[1])])
+
+    def constraint(self, t_ns: int, multipliers, residual, velocity_residual, applied_torque=None,
+                   counters: Mapping[str, float] | None = None) -> None:
+        """fjr/ConstraintState. ``counters``: refused_commands, command_timeouts,
+        safe_torque_active (live only)."""
+        arrays = (("multipliers", multipliers), ("residual", residual), ("velocity_residual", velocity_residual),
+                  ("applied_torque", applied_torque))
+        shape = tuple((f, len(v)) for f, v in arrays if v is not None and len(v))
+        key = ("cs", shape, bool(counters))
+        g = self._groups.get(key)
+        if g is None:
+            sym = {"multipliers": "λ", "residual": "σ", "velocity_residual": "σ̇", "applied_torque": "τ applied"}
+            series = []
+            for f, n in shape:
+                names = self._index_names("rotors", n) if f == "applied_torque" else [str(i) for i in range(n)]
+                series += [(f"constraint_state/{f}/{nm}", f"{sym[f]} {nm}", _PALETTE[i % len(_PALETTE)])
+                           for i, nm in enumerate(names)]
+            if counters:
+                series += [(f"constraint_state/{c}", c, _GREY) for c in CONSTRAINT_COUNTERS]
+            g = self._group(key, series)
+        row = []
+        for f, v in arrays:
+            if v is not None and len(v):
+                row.extend(v)
+        if counters:
+            row.extend(float(counters[c]) for c in CONSTRAINT_COUNTERS)
+        self._add(g, t_ns, row)
+
+    def command(self, t_ns: int | None, index: int, tau) -> None:
+        """std_msgs/Float64MultiArray on effort_controller/commands (no stamp): ``t_ns`` is
+        the latest joint state's stamp (None: none yet), ``index`` the arrival count."""
+        key = ("cmd", t_ns is None, len(tau))
+        g = self._groups.get(key)
+        if g is None:
+            names = self._index_names("rotors", len(tau))
+            g = self._group(key, [(f"effort_controller/commands/{r}", f"τ {r}", _PALETTE[i % len(_PALETTE)])
+                                  for i, r in enumerate(names)])
+        self._add(g, t_ns, list(tau), seq=int(index))
+
+    @property
+    def last_state_t_ns(self) -> int | None:
+        """Stamp of the latest joint state logged (the time line of the next command)."""
+        return self._last_state_t
+
+    def controller_state(self, t_ns: int, fields: Mapping, state_stamp_ns: int | None = None) -> None:
+        """fjr/ControllerState as a dict of field name → array or number (missing and empty
+        fields are skipped). Without a ``q2d_dot`` entry, q2d_dot = e_p_dot + q̇2 of the
+        joint state with stamp ``state_stamp_ns``, if it was logged."""
+        if "q2d_dot" not in fields and state_stamp_ns is not None and "e_p_dot" in fields:
+            q2dot = self._q2dot_by_stamp.get(int(state_stamp_ns))
+            e_p_dot = fields["e_p_dot"]
+            if q2dot is not None and len(q2dot) == len(e_p_dot):
+                fields = {**fields, "q2d_dot": [a + b for a, b in zip(e_p_dot, q2dot)]}
+        shape, row = [], []
+        for f in CONTROLLER_ARRAY_FIELDS:
+            v = fields.get(f)
+            if v is not None and len(v):
+                shape.append((f, len(v)))
+                row.extend(v)
+        for f in CONTROLLER_SCALAR_FIELDS:
+            v = fields.get(f)
+            if v is not None:
+                shape.append((f, 0))
+                row.append(float(v))
+        key = ("ctl", tuple(shape))
+        g = self._groups.get(key)
+        if g is None:
+            series = []
+            for f, n in shape:
+                if n == 0:
+                    series.append((f"controller/state/{f}", f, _GREY))
+                    continue
+                names = self._index_names(CONTROLLER_ARRAY_FIELDS[f], n)
+                ref = f in ("q2d", "q2d_dot", "lambda_d")
+                series += [(f"controller/state/{f}/{nm}", f"{f} {nm}", _RED if ref else _PALETTE[i % len(_PALETTE)])
+                           for i, nm in enumerate(names)]
+            g = self._group(key, series)
+        self._add(g, t_ns, row)
+
+    # -- the 2D arm ------------------------------------------------------------------------
+    def arm(self, t_ns: int, q, qm, force_xy=None, q2d=None, lambda_d=None) -> None:
+        """One frame of the 2D arm (buffered like the series). ``q``, ``qm``: link and rotor
+        angles (ordinary order); ``force_xy``: surface force on the end effector;
+        ``q2d``: independent joint reference; ``lambda_d``: desired multipliers."""
+        geo, b = self.geo, self._arm
+        q = np.asarray(q, float)[: geo.n]
+        qm = np.asarray(qm, float)[: geo.n]
+        pts = geo.points(q)
+        b.t.append(t_ns)
+        b.links.append(pts)
+        b.joints.append(pts)
+        phi_prev = np.concatenate([[0.0], np.cumsum(q)[:-1]])
+        ang = phi_prev + q + self.deflection_scale * (qm - q)
+        tick = 0.3 * np.asarray(geo.link_lengths)
+        ends = pts[:-1] + tick[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        b.rotors.append([np.stack([pts[i], ends[i]]) for i in range(geo.n)])
+        if force_xy is not None:
+            b.force_t.append(t_ns)
+            b.force_origin.append(pts[-1])
+            b.force_vec.append(self.force_arrow_scale * np.asarray(force_xy, float)[:2])
+        if q2d is not None:
+            qr = geo.reference_configuration(q2d, q)
+            if qr is not None:
+                p = geo.points(qr)[-1]
+                b.ref_t.append(t_ns)
+                b.ref_point.append(p)
+                lam = float(np.asarray(lambda_d, float)[0]) if lambda_d is not None and len(lambda_d) else math.nan
+                b.ref_force.append(-self.force_arrow_scale * lam * geo.normal)
+        if len(b.t) >= self.max_rows:
+            self._send_arm()
+
+    def _send_arm(self) -> None:
+        b, rec, n = self._arm, self.rec, self.geo.n
+        if b.t:
+            T = [rr.TimeColumn(TIMELINE, duration=np.array(b.t, dtype="timedelta64[ns]"))]
+            rows = len(b.t)
+            rec.send_columns("arm/links", T, rr.LineStrips2D.columns(
+                strips=b.links, colors=[_BLUE] * rows, radii=[0.02] * rows))
+            rec.send_columns("arm/joints", T, rr.Points2D.columns(
+                positions=np.concatenate(b.joints), radii=np.full(rows * (n + 1), 0.04)).partition([n + 1] * rows))
+            rec.send_columns("arm/rotors", T, rr.LineStrips2D.columns(
+                strips=[s for frame in b.rotors for s in frame],
+                colors=[_ORANGE] * (rows * n)).partition([n] * rows))
+        if b.force_t:
+            T = [rr.TimeColumn(TIMELINE, duration=np.array(b.force_t, dtype="timedelta64[ns]"))]
+            rec.send_columns("arm/contact_force", T, rr.Arrows2D.columns(
+                origins=np.array(b.force_origin), vectors=np.array(b.force_vec),
+                colors=[_GREEN] * len(b.force_t)))
+        if b.ref_t:
+            T = [rr.TimeColumn(TIMELINE, duration=np.array(b.ref_t, dtype="timedelta64[ns]"))]
+            rec.send_columns("arm/reference", T, rr.Points2D.columns(
+                positions=np.array(b.ref_point), colors=[_RED] * len(b.ref_t), radii=[0.05] * len(b.ref_t)))
+            ok = [i for i, v in enumerate(b.ref_force) if np.all(np.isfinite(v))]
+            if ok:
+                T = [rr.TimeColumn(TIMELINE, duration=np.array([b.ref_t[i] for i in ok], dtype="timedelta64[ns]"))]
+                rec.send_columns("arm/desired_force", T, rr.Arrows2D.columns(
+                    origins=np.array([b.ref_point[i] for i in ok]), vectors=np.array([b.ref_force[i] for i in ok]),
+                    colors=[_RED] * len(ok)))
+        self._arm = _ArmBuffer()
+
+    # -- flushing --------------------------------------------------------------------------
+    def flush(self) -> None:
+        """Send every buffered row (``rr.send_columns``)."""
+        for g in self._groups.values():
+            g.send(self.rec)
+        self._send_arm()
+
+
+# --------------------------------------------------------------------------- blueprint
+def make_blueprint(geo: Geometry) -> rrb.Blueprint:
+    """The paper's figures (Figs. 2–5), the controller's error signals and the 2D arm."""
+    ind = geo.independent_names
+    rows = range(geo.m)
+
+    def ts(name, contents):
+        return rrb.TimeSeriesView(name=name, origin="/", contents=list(contents),
+                                  plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightBottom))
+
+    figs = rrb.Grid(
+        ts("Fig. 2 — joint position vs reference",
+           [f"/joint_states/position/{j}" for j in ind] + [f"/controller/state/q2d/{j}" for j in ind]),
+        ts("Fig. 3 — joint velocity vs reference",
+           [f"/joint_states/velocity/{j}" for j in ind] + [f"/controller/state/q2d_dot/{j}" for j in ind]),
+        ts("Fig. 4 — constraint force λ vs λd",
+           [f"/constraint_state/multipliers/{i}" for i in rows] + [f"/controller/state/lambda_d/{i}" for i in rows]),
+        ts("Fig. 5 — joint torques", ["/effort_controller/commands/**"]),
+        grid_columns=2, name="Paper figures")
+    errors = rrb.Grid(
+        ts("e_p = q2d − q2", ["/controller/state/e_p/**"]),
+        ts("λ̃ = λd − λ", ["/controller/state/lambda_tilde/**"]),
+        ts("s", ["/controller/state/s/**"]),
+        ts("z̃1", ["/controller/state/z1_tilde/**"]),
+        ts("z̃2", ["/controller/state/z2_tilde/**"]),
+        ts("V3, ρ", ["/controller/state/v3", "/controller/state/rho"]),
+        grid_columns=2, name="Controller errors")
+    r = geo.reach + 0.3
+    arm = rrb.Spatial2DView(name="Arm (2D)", origin="/", contents=["/arm/**"],
+                            visual_bounds=rrb.VisualBounds2D(x_range=[-r, r], y_range=[-r, r]))
+    return rrb.Blueprint(rrb.Horizontal(arm, rrb.Tabs(figs, errors), column_shares=[1, 2]),
+                         collapse_panels=False)
+
+
+# --------------------------------------------------------------------------- offline
+def log_run(rundata, path_rrd: str | Path, *, application_id: str = "fjr", recording_id: str | None = None,
+            arm_every_n: int = 10, force_arrow_scale: float = 0.05, deflection_scale: float = 1.0) -> Path:
+    """Write a RunData (fjr_control.rundata) to an .rrd with the live recorder's layout.
+
+    Meta keys used: ``joint_names``, ``rotor_joint_names``, ``link_lengths``,
+    ``constraint.normal_angle``, ``constraint.offset``, ``dependent_joints`` (defaults: the
+    paper's arm), and ``joint_stiffness`` (K, per joint) for the link-joint efforts
+    K (q_m − q) of ``joint_states/effort/<joint>``: without it those entities are not
+    written. Per sample i, as the plant and controller would publish it at t[i]:
+    joint_states (q, q_m; q̇, q̇_m; K(q_m − q), τ), contact_wrench (force), constraint_state
+    (λ, σ, σ̇, applied τ), the command τ (command_index i), controller/state (q2d, q2d_dot,
+    e_p = q2d − q2, e_p_dot = q2d_dot − q̇2, lambda_d, lambda_measured, λ̃ = λd − λ, e_λ, s,
+    z̃1, z̃2, ρ, V3, τ_raw, τ, compute time), and the arm every ``arm_every_n`` samples.
+    """
+    path = Path(path_rrd)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    geo = Geometry.from_meta(rundata.meta)
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    rec.set_sinks(rr.FileSink(str(path)), default_blueprint=make_blueprint(geo))
+    log = RunLogger(rec, geo, force_arrow_scale=force_arrow_scale, deflection_scale=deflection_scale,
+                    max_rows=1 << 62)
+    t = np.asarray(rundata["t"], float)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    N = len(t)
+    A = {k: np.asarray(rundata[k], float).reshape(N, -1) for k in
+         ("q", "qd", "qm", "qmd", "lam", "lamd", "q2", "q2dot", "q2d", "q2d_dot", "e_lam", "s", "z1_tilde",
+          "z2_tilde", "rho", "V3", "tau_raw", "tau", "force", "sigma", "sigma_dot", "compute_time_s")}
+    names = list(geo.joint_names) + list(geo.rotor_names)
+    K = rundata.meta.get("joint_stiffness")
+    effort = (np.hstack([np.asarray(K, float) * (A["qm"] - A["q"]), A["tau"]]) if K is not None else None)
+    pos = np.hstack([A["q"], A["qm"]])
+    vel = np.hstack([A["qd"], A["qmd"]])
+    ctl = {"q2d": A["q2d"], "q2d_dot": A["q2d_dot"], "e_p": A["q2d"] - A["q2"],
+           "e_p_dot": A["q2d_dot"] - A["q2dot"], "lambda_d": A["lamd"], "lambda_measured": A["lam"],
+           "lambda_tilde": A["lamd"] - A["lam"], "e_lambda": A["e_lam"], "s": A["s"],
+           "z1_tilde": A["z1_tilde"], "z2_tilde": A["z2_tilde"], "tau_raw": A["tau_raw"], "tau": A["tau"],
+           "rho": A["rho"][:, 0], "v3": A["V3"][:, 0], "compute_time_s": A["compute_time_s"][:, 0]}
+    for i in range(N):
+        ti = int(t_ns[i])
+        log.joint_state(ti, pos[i], vel[i], None if effort is None else effort[i], names)
+        log.wrench(ti, A["force"][i])
+        log.constraint(ti, A["lam"][i], A["sigma"][i], A["sigma_dot"][i], A["tau"][i])
+        log.command(ti, i, A["tau"][i])
+        log.controller_state(ti, {k: v[i] for k, v in ctl.items()})
+        if i % arm_every_n == 0:
+            log.arm(ti, A["q"][i], A["qm"][i], A["force"][i], A["q2d"][i], A["lamd"][i])
+    log.flush()
+    rec.flush()
+    rec.disconnect()
+    return path
