@@ -1,0 +1,420 @@
+"""The recorder node: every message of a closed-loop run, into Rerun.
+
+    ros2 run fjr recorder --ros-args -p sink:=save -p path:=out/run.rrd
+
+Subscribes (relative names, so a namespace ``-r __ns:=/robot1`` and remapping apply):
+``joint_states`` (sensor_msgs/JointState), ``contact_wrench`` (geometry_msgs/WrenchStamped),
+``constraint_state`` (fjr/ConstraintState), ``effort_controller/commands``
+(std_msgs/Float64MultiArray) and ``controller_state_topic`` (fjr/ControllerState, default
+``controller/state``: the controller node's ``~/state``). All subscriptions are reliable,
+keep-last ``queue_depth`` (default 1000), so a 1 kHz loop loses nothing while the recorder
+is busy flushing.
+
+The conversion to Rerun — entity paths, timelines, the arm drawing, the blueprint — is
+``fjr_control.rerun_log`` (ROS-free; ``log_run`` writes offline runs the same way). Every
+message is logged; rows are buffered and sent every ``flush_period_s`` (wall clock)
+with ``rr.send_columns`` (see rerun_log, "Batching"). The arm is drawn every
+``arm_every_n``-th joint state, with the latest contact wrench and controller state.
+
+Sinks (``sink``): ``save`` (an .rrd at ``path``), ``connect`` (a running viewer or gRPC
+server at ``url``), ``connect+save`` / ``save+connect`` (both), ``spawn`` (start a viewer
+and connect to it). They are checked before anything is subscribed; a bad one ends the
+node with exit code 2 and a message naming the parameter (``sink``, ``path`` or ``url``;
+for ``connect`` the url's host:port is tried with a TCP connect of
+``connect_timeout_s``). Other nodes are separate processes and keep running.
+
+Shutdown: SIGINT and SIGTERM are handled alike. The node stops taking new work, takes
+what is still queued (until the queues stay empty for ~60 ms, at most 2 s), sends the
+buffered rows, flushes and closes the sinks — so the .rrd is complete — and logs the
+number of messages received per topic. A second signal skips the draining.
+With ``stats_path`` set it also writes those counts, the receive lag (wall receive
+time − header stamp: meaningful when the publisher stamps with the wall clock, as the
+bench does) and the time spent flushing, as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import numpy as np
+import rclpy
+import rerun as rr
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from fjr.msg import ConstraintState, ControllerState
+from fjr_plant.params import Param, ParameterError, Schema
+from fjr_plant.ros_params import EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters, first_line
+
+from .rerun_log import CONTROLLER_ARRAY_FIELDS, Geometry, RunLogger, make_blueprint, stamp_ns
+
+__all__ = ["RECORDER_SCHEMA", "RecorderNode", "open_recording", "check_url", "check_path", "run", "main",
+           "EXIT_BAD_PARAMETERS", "SINKS", "TOPICS"]
+
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+SINKS = ("save", "connect", "connect+save", "save+connect", "spawn")
+# counter key → subscribed topic (relative); the controller's comes from a parameter
+TOPICS = {"joint_states": "joint_states", "contact_wrench": "contact_wrench",
+          "constraint_state": "constraint_state", "commands": "effort_controller/commands",
+          "controller_state": None}
+DRAIN_IDLE_S = 0.06
+DRAIN_MAX_S = 2.0
+WARN_PERIOD_S = 1.0
+
+
+def _check_recorder(v: dict) -> None:
+    n = len(v["joint_names"])
+    dep = v["constraint.dependent_joints"]
+    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
+        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct joint indices "
+                             f"in [0, {n}) and fewer than the {n} joints")
+    if len(set(v["joint_names"]) | set(v["rotor_joint_names"])) != 2 * n:
+        raise ParameterError("parameter 'rotor_joint_names': joint and rotor names must all be distinct")
+
+
+RECORDER_SCHEMA = Schema("recorder", [
+    Param("sink", "string", "save", "Where the recording goes: 'save' (.rrd at path), 'connect' (viewer "
+          "or gRPC server at url), 'connect+save' or 'save+connect' (both), 'spawn' (start a viewer).",
+          choices=SINKS),
+    Param("url", "string", DEFAULT_URL, "gRPC url of the viewer for 'connect' (rerun+http://host:port/proxy)."),
+    Param("path", "string", "out/run.rrd", "The .rrd file for 'save' (folders are created)."),
+    Param("application_id", "string", "fjr", "Rerun application id."),
+    Param("connect_timeout_s", "double", 1.0, "'connect': TCP reachability check of url's host:port.",
+          min=0.01, max=60.0, unit="s"),
+    Param("joint_names", "string[]", ["shoulder", "elbow"], "Link joint names, base to tip.", min_length=2),
+    Param("rotor_joint_names", "string[]", ["shoulder_rotor", "elbow_rotor"], "Rotor joint names.",
+          length="joint_names"),
+    Param("link_lengths", "double[]", [1.0, 1.0], "Link lengths a_i (for the arm drawing).", min=1e-3,
+          max=100.0, length="joint_names", unit="m"),
+    Param("constraint.normal_angle", "double", 0.0, "Angle θ of the line's normal n = (cos θ, sin θ).",
+          min=-math.pi, max=math.pi, unit="rad"),
+    Param("constraint.offset", "double", 1.0, "Offset d of the line n·x = d.", min=-100.0, max=100.0, unit="m"),
+    Param("constraint.dependent_joints", "int[]", [1], "Dependent joints (0-based): the reference point "
+          "solves them for the end effector on the line.", min=0, max=7),
+    Param("force_arrow_scale", "double", 0.05, "Length of the force arrows per newton.", min=0.0, max=100.0,
+          unit="m/N"),
+    Param("deflection_scale", "double", 1.0, "Rotor ticks: angle to their link = this × (q_m − q).",
+          min=0.0, max=1000.0),
+    Param("arm_every_n", "int", 10, "Draw the arm every N joint states (0: never); time series get every "
+          "message.", min=0, max=1_000_000),
+    Param("flush_period_s", "double", 0.1, "Wall-clock period of sending buffered rows to Rerun.",
+          min=0.005, max=10.0, unit="s"),
+    Param("queue_depth", "int", 1000, "Depth of every (reliable, keep-last) subscription.", min=1,
+          max=1_000_000),
+    Param("controller_state_topic", "string", "controller/state", "fjr/ControllerState topic."),
+    Param("stats_path", "string", "", "If set: JSON with message counts, receive lag and flush times, "
+          "written at exit."),
+], checks=[_check_recorder])
+
+# --------------------------------------------------------------------------- sinks
+def check_path(path: str) -> Path:
+    """The .rrd path, its folder created and the file writable; ParameterError naming 'path'."""
+    p = Path(path)
+    if not path or p.is_dir():
+        raise ParameterError(f"recorder: parameter 'path': {path!r} is not a file name")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with open(p, "ab"):
+            pass
+    except OSError as e:
+        raise ParameterError(f"recorder: parameter 'path': cannot write {path!r}: {e.strerror or e}") from None
+    return p
+
+
+def check_url(url: str, timeout: float) -> tuple[str, int]:
+    """(host, port) of a rerun gRPC url, reachable by TCP; ParameterError naming 'url'."""
+    u = urlsplit(url)
+    if u.scheme not in ("rerun", "rerun+http", "rerun+https") or not u.hostname or u.path.rstrip("/") != "/proxy":
+        raise ParameterError(f"recorder: parameter 'url': {url!r} is not a rerun gRPC url "
+                             f"(expected e.g. {DEFAULT_URL})")
+    try:
+        port = u.port or (443 if u.scheme == "rerun+https" else 9876)
+    except ValueError:
+        raise ParameterError(f"recorder: parameter 'url': {url!r} has a bad port") from None
+    try:
+        with socket.create_connection((u.hostname, port), timeout=timeout):
+            pass
+    except OSError as e:
+        raise ParameterError(f"recorder: parameter 'url': no Rerun viewer/server reachable at {url} "
+                             f"({u.hostname}:{port}: {e.strerror or e}); start one (`rerun`) or use "
+                             f"sink:=save") from None
+    return u.hostname, port
+
+
+def open_recording(v: dict, blueprint) -> rr.RecordingStream:
+    """A RecordingStream with the sinks of ``v['sink']``; ParameterError naming the parameter."""
+    kinds = v["sink"].split("+")
+    if v["sink"] not in SINKS:
+        raise ParameterError(f"recorder: parameter 'sink': {v['sink']!r} is not one of {list(SINKS)}")
+    sinks = []
+    if "save" in kinds:
+        path = check_path(v["path"])
+    if "connect" in kinds:
+        check_url(v["url"], v["connect_timeout_s"])
+    rec = rr.RecordingStream(v["application_id"])
+    if kinds == ["spawn"]:
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ParameterError("recorder: parameter 'sink': 'spawn' opens a viewer window but there is no "
+                                 "display (DISPLAY and WAYLAND_DISPLAY are unset); use sink:=save, or "
+                                 "sink:=connect to a viewer running elsewhere")
+        try:
+            rec.spawn(default_blueprint=blueprint)
+            check_url(DEFAULT_URL, v["connect_timeout_s"])
+        except Exception as e:  # noqa: BLE001 - any failure to start the viewer
+            raise ParameterError(f"recorder: parameter 'sink': could not spawn a viewer: {e}") from None
+        return rec
+    for kind in kinds:
+        if kind == "save":
+            try:
+                sinks.append(rr.FileSink(str(path)))
+            except Exception as e:  # noqa: BLE001
+                raise ParameterError(f"recorder: parameter 'path': cannot write {str(path)!r}: {e}") from None
+        else:
+            sinks.append(rr.GrpcSink(v["url"]))
+    try:
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
+    except Exception as e:  # noqa: BLE001
+        name = "path" if "save" in kinds and "connect" not in kinds else "sink"
+        raise ParameterError(f"recorder: parameter '{name}': cannot open the sinks: {e}") from None
+    return rec
+
+
+# --------------------------------------------------------------------------- the node
+class RecorderNode(Node):
+    """Node ``recorder``: see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__("recorder", **kwargs)
+        v = self.values = declare_schema_parameters(self, RECORDER_SCHEMA)
+        self.geo = Geometry(joint_names=v["joint_names"], rotor_names=v["rotor_joint_names"],
+                            link_lengths=v["link_lengths"], normal_angle=v["constraint.normal_angle"],
+                            offset=v["constraint.offset"], dependent_joints=v["constraint.dependent_joints"])
+        self.rec = open_recording(v, make_blueprint(self.geo))
+        self.log = RunLogger(self.rec, self.geo, force_arrow_scale=v["force_arrow_scale"],
+                             deflection_scale=v["deflection_scale"])
+        self.counts = dict.fromkeys(TOPICS, 0)
+        self.refused = dict.fromkeys(TOPICS, 0)
+        self._warned = -math.inf
+        self._arm_every = v["arm_every_n"]
+        self._arm_index: dict = {}
+        self._force = None
+        self._q2d = None
+        self._lamd = None
+        self._stats = bool(v["stats_path"])
+        self._lag: dict[str, list] = {k: [] for k in TOPICS}
+        self._flush_s: list[float] = []
+        self._closed = False
+
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["queue_depth"],
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        topics = dict(TOPICS, controller_state=v["controller_state_topic"])
+        types = {"joint_states": JointState, "contact_wrench": WrenchStamped, "constraint_state": ConstraintState,
+                 "commands": Float64MultiArray, "controller_state": ControllerState}
+        callbacks = {"joint_states": self._on_joint_states, "contact_wrench": self._on_wrench,
+                     "constraint_state": self._on_constraint, "commands": self._on_command,
+                     "controller_state": self._on_controller_state}
+        self.subs = {}
+        for key, topic in topics.items():
+            events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self.get_logger().error(
+                f"'{t}': a publisher's QoS is incompatible with this reliable subscription ({ev.last_policy_kind}); "
+                "its messages are not received"))
+            self.subs[key] = self.create_subscription(types[key], topic, callbacks[key], qos,
+                                                      event_callbacks=events)
+        self.create_timer(v["flush_period_s"], self.flush)
+        where = {"save": f"file {v['path']}", "connect": f"viewer at {v['url']}", "spawn": "a spawned viewer"}
+        self.get_logger().info(
+            "recording " + ", ".join(sorted(self.subs[k].topic_name for k in self.subs)) + " to "
+            + " and ".join(where[k] for k in v["sink"].split("+")))
+
+    # -- callbacks -----------------------------------------------------------------------
+    def _received(self, key: str, stamp) -> int:
+        self.counts[key] += 1
+        if stamp is None:
+            return self.log.last_state_t_ns
+        t = stamp_ns(stamp.sec, stamp.nanosec)
+        if self._stats:
+            self._lag[key].append(time.time_ns() - t)
+        return t
+
+    def _refuse(self, key: str, err: Exception) -> None:
+        self.refused[key] += 1
+        now = time.monotonic()
+        if now - self._warned >= WARN_PERIOD_S:
+            self._warned = now
+            self.get_logger().warning(f"'{key}': message not logged ({err}); {self.refused[key]} so far")
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        t = self._received("joint_states", msg.header.stamp)
+        try:
+            self.log.joint_state(t, msg.position, msg.velocity, msg.effort, msg.name)
+        except ValueError as e:
+            return self._refuse("joint_states", e)
+        if self._arm_every and (self.counts["joint_states"] - 1) % self._arm_every == 0:
+            idx = self._arm_index.get(tuple(msg.name))
+            if idx is None:
+                names = list(msg.name)
+                want = list(self.geo.joint_names) + list(self.geo.rotor_names)
+                idx = self._arm_index[tuple(msg.name)] = (
+                    [names.index(j) for j in want] if all(j in names for j in want) else [])
+            if idx and len(msg.position) == len(msg.name):
+                pos = np.asarray(msg.position, float)[idx]
+                n = self.geo.n
+                self.log.arm(t, pos[:n], pos[n:], self._force, self._q2d, self._lamd)
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        t = self._received("contact_wrench", msg.header.stamp)
+        self._force = (msg.wrench.force.x, msg.wrench.force.y)
+        self.log.wrench(t, self._force)
+
+    def _on_constraint(self, msg: ConstraintState) -> None:
+        t = self._received("constraint_state", msg.header.stamp)
+        self.log.constraint(t, msg.multipliers, msg.residual, msg.velocity_residual, msg.applied_torque,
+                            {"refused_commands": msg.refused_commands, "command_timeouts": msg.command_timeouts,
+                             "safe_torque_active": float(msg.safe_torque_active)})
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        index = self.counts["commands"]
+        t = self._received("commands", None)
+        if len(msg.data) == 0:
+            return self._refuse("commands", ValueError("empty command"))
+        self.log.command(t, index, msg.data)
+
+    def _on_controller_state(self, msg: ControllerState) -> None:
+        t = self._received("controller_state", msg.header.stamp)
+        fields = {f: getattr(msg, f) for f in CONTROLLER_ARRAY_FIELDS if f != "q2d_dot"}
+        fields.update(rho=msg.rho, v3=msg.v3, compute_time_s=msg.compute_time_s, status=msg.status,
+                      refused_states=msg.refused_states, stale_events=msg.stale_events,
+                      deadline_misses=msg.deadline_misses)
+        self.log.controller_state(t, fields, state_stamp_ns=stamp_ns(msg.state_stamp.sec, msg.state_stamp.nanosec))
+        if len(msg.q2d):
+            self._q2d = np.asarray(msg.q2d, float)
+        if len(msg.lambda_d):
+            self._lamd = np.asarray(msg.lambda_d, float)
+
+    # -- flushing and shutdown ---------------------------------------------------------------
+    def flush(self) -> None:
+        t0 = time.perf_counter()
+        self.log.flush()
+        if self._stats:
+            self._flush_s.append(time.perf_counter() - t0)
+
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def summary(self) -> str:
+        topics = dict(TOPICS, controller_state=self.values["controller_state_topic"])
+        s = ", ".join(f"{topics[k]}={c}" for k, c in self.counts.items())
+        bad = {k: c for k, c in self.refused.items() if c}
+        return f"messages received: {s}" + (f"; not logged: {bad}" if bad else "")
+
+    def close(self) -> None:
+        """Send what is buffered, flush and close the sinks (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self.flush()
+        try:
+            self.rec.flush(timeout_sec=10.0)
+        except Exception as e:  # noqa: BLE001 - a viewer that went away must not hide the file
+            self.get_logger().error(f"flushing the recording failed: {e}")
+        self.rec.disconnect()
+        if self._stats:
+            self.write_stats(self.values["stats_path"])
+
+    def write_stats(self, path: str) -> None:
+        def pct(a):
+            if not a:
+                return None
+            x = np.asarray(a, float) * 1e-6
+            return {"p50_ms": float(np.percentile(x, 50)), "p99_ms": float(np.percentile(x, 99)),
+                    "max_ms": float(x.max()), "mean_ms": float(x.mean())}
+        f = np.asarray(self._flush_s)
+        out = {"counts": self.counts, "refused": self.refused,
+               "lag_receive_minus_stamp": {k: pct(v) for k, v in self._lag.items()},
+               "flushes": int(f.size), "flush_total_s": float(f.sum()),
+               "flush_max_ms": float(f.max() * 1e3) if f.size else None,
+               "values_logged": self.log.values_logged}
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(out, indent=2))
+
+
+def _fail(e: Exception) -> int:
+    msg = first_line(e)
+    if not msg.startswith("recorder: "):
+        msg = "recorder: " + msg
+    print(f"fjr {msg}", file=sys.stderr, flush=True)
+    return EXIT_BAD_PARAMETERS
+
+
+def run(args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT/SIGTERM; the process exit code."""
+    signals = []
+
+    def on_signal(signum, _frame):
+        signals.append(signum)
+
+    argv = sys.argv if args is None else args
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        check_yaml_syntax(argv, "recorder")
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except ParameterError as e:
+        return _fail(e)
+    except Exception as e:  # noqa: BLE001 - rcl's argument parser
+        return _fail(ParameterError(f"cannot parse the command line: {e}"))
+    node = None
+    executor = None
+    try:
+        try:
+            node = RecorderNode()
+        except ParameterError as e:
+            return _fail(e)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not signals:
+            executor.spin_once(timeout_sec=0.1)
+        # Take what is still queued: until no message arrives for DRAIN_IDLE_S (or a second signal).
+        end = time.monotonic() + DRAIN_MAX_S
+        last, idle_since = node.total(), time.monotonic()
+        while len(signals) < 2 and time.monotonic() < end and time.monotonic() - idle_since < DRAIN_IDLE_S:
+            executor.spin_once(timeout_sec=0.01)
+            if node.total() != last:
+                last, idle_since = node.total(), time.monotonic()
+        node.close()
+        name = {signal.SIGINT: "SIGINT", signal.SIGTERM: "SIGTERM"}.get(signals[0], str(signals[0]))
+        node.get_logger().info(f"stopped by {name}; {node.summary()}; "
+                               + (f"saved {node.values['path']}" if "save" in node.values["sink"] else "closed"))
+        return 0
+    finally:
+        if node is not None:
+            node.close()
+            if executor is not None:
+                executor.remove_node(node)
+            node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run(args))
+
+
+if __name__ == "__main__":
+    main()
