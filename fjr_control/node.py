@@ -12,10 +12,14 @@ sample the node does exactly what the offline sampled loop
 Topics
 ------
 Names are parameters (defaults below), relative, so namespaces (``-r __ns:=/robot7``)
-and remapping apply. All are reliable, keep-last (depth ``STATE_DEPTH`` /
-``COMMAND_DEPTH``): a lockstep plant must not lose a state. (A best-effort "sensor
-data" publisher does not match a reliable subscription: configure the driver
-reliable.) An observer that must see every answer (a recorder, the demo's monitor)
+and remapping apply. All are reliable (a lockstep plant must not lose a state; a
+best-effort "sensor data" publisher does not match a reliable subscription: configure
+the driver reliable). The two subscriptions keep only the newest message
+(``STATE_DEPTH`` = 1): a controller that falls behind a realtime stream answers the
+latest state, not a backlog of old ones (measured on a loaded 2-core machine at 1 kHz:
+with depth 10 it answered states ~10 periods old and the loop diverged). A lockstep
+plant has one state in flight, so nothing is lost there. Publishers: depth
+``COMMAND_DEPTH``. An observer that must see every answer (a recorder, the demo's monitor)
 needs a deep *subscription* queue: its middleware takes each sample into the queue as
 it arrives, however late its Python callbacks run, and drops only when the queue is
 full.
@@ -65,14 +69,16 @@ read; also before the first answer) the state waits for the next wrench and is
 answered from the wrench callback. Otherwise (a force sensor at its own rate) it is
 answered at once with the latest wrench if that is at most ``wrench_max_age_s`` older
 (stamp difference). A waiting state is answered when a wrench not older than it
-arrives; after ``wrench_max_age_s`` of wall time (checked by the watchdog timer) it is
-answered with the latest wrench if that is young enough by stamp, else refused. A
-waiting state that a newer joint state overtakes is refused **without** a command
-(the newer state is answered instead: in lockstep, the plant has already moved on).
-Before the first accepted state, a state waits for the first wrench without a time
-limit, and one that is overtaken (or re-offered with its stamp) is simply replaced,
-not counted: at start-up the two topics' connections are discovered separately, and
-a lockstep plant re-offers state 0 until it is answered.
+arrives, with no wall-clock limit: a lockstep plant waits for the answer, and a
+fallback to the previous wrench after some wall time would make the run depend on the
+machine's load (it did: a 50 ms fallback, hit once on a loaded machine, changed τ by
+1 N·m). A waiting state that a newer joint state overtakes (a stream whose wrench
+was lost, or a lockstep plant that timed out and moved on) is refused **without** a
+command — the newer state is answered instead. Before the first accepted state, an
+overtaken state (or one re-offered with its stamp) is simply replaced, not counted: at
+start-up the two topics' connections are discovered separately, and a lockstep plant
+re-offers state 0 until it is answered. A state waiting for more than a second is
+logged (at INFO before the start, WARN after).
 
 Refused states
 --------------
@@ -141,7 +147,7 @@ __doc__ += "\n" + SAFE_COMMAND_DOC + "\n"
 
 __all__ = ["ControllerNode", "main", "run", "STATE_DEPTH", "COMMAND_DEPTH"]
 
-STATE_DEPTH = 10              # joint_states / contact_wrench subscriptions (reliable)
+STATE_DEPTH = 1               # joint_states / contact_wrench subscriptions (reliable, newest only)
 COMMAND_DEPTH = 10            # command publisher (reliable); ~/state too
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused states
 WATCHDOG_TICKS = 10           # watchdog checks per state_timeout_s
@@ -226,7 +232,7 @@ class ControllerNode(Node):
         self._last_refusal_log = -math.inf
         self._refused_at_last_log = 0
         self._stale = False
-        self._told_waiting = False
+        self._told_waiting: int | None = None    # stamp of the waiting state last logged
         self._last_valid_wall: float | None = None
         self.failure: Exception | None = None
 
@@ -490,17 +496,13 @@ class ControllerNode(Node):
     # -- watchdog ---------------------------------------------------------------------------
     def _on_watchdog(self) -> None:
         v = self.values
-        if self._pending is not None:
+        if self._pending is not None:            # waits for its wrench (no time limit: see docstring)
             waited = time.perf_counter() - self._pending[1]
-            if not self._started:                # before the start: wait for the first wrench
-                if waited > 1.0 and not self._told_waiting:
-                    self._told_waiting = True
-                    self.get_logger().info(f"joint states arrive, waiting for the first contact wrench on "
-                                           f"{self.resolve_topic_name(v['wrench_topic'])}")
-            elif waited > v["wrench_max_age_s"]:
-                ns, entry = self._pending
-                self._pending = None
-                self._decide(ns, entry, wait=False)
+            if waited > 1.0 and self._told_waiting != self._pending[0]:
+                self._told_waiting = self._pending[0]
+                log = self.get_logger().warning if self._started else self.get_logger().info
+                log(f"the joint state at {self._pending[0] * 1e-9:.6f} s waits for the contact wrench of its "
+                    f"stamp on {self.resolve_topic_name(v['wrench_topic'])} ({waited:.1f} s so far)")
         if self._last_valid_wall is None or self._stale:
             return
         quiet = time.monotonic() - self._last_valid_wall

@@ -272,7 +272,7 @@ class Feeder:
         self.force = np.array(force, float)
 
     def send(self, ns, *, names=None, position=None, velocity=None, force=None, wrench=True,
-             timeout=5.0):
+             wrench_delay=0.0, timeout=5.0):
         n = 2
         x = self.x
         js = JointState()
@@ -281,13 +281,17 @@ class Feeder:
         js.position = list(position) if position is not None else [*x[:n], *x[2 * n:3 * n]]
         js.velocity = list(velocity) if velocity is not None else [*x[n:2 * n], *x[3 * n:]]
         before = len(self.st)
-        if wrench:
-            wr = WrenchStamped()
-            set_stamp(wr.header, ns)
-            f = self.force if force is None else force
-            wr.wrench.force.x, wr.wrench.force.y = float(f[0]), float(f[1])
+        wr = WrenchStamped()
+        set_stamp(wr.header, ns)
+        f = self.force if force is None else force
+        wr.wrench.force.x, wr.wrench.force.y = float(f[0]), float(f[1])
+        if wrench and not wrench_delay:
             self.wr_pub.publish(wr)
         self.js_pub.publish(js)
+        if wrench and wrench_delay:
+            self.probe.spin_for(wrench_delay)
+            assert len(self.st) == before, "answered before its wrench"
+            self.wr_pub.publish(wr)
         assert self.probe.spin_until(lambda: len(self.st) > before, timeout), "no answer"
         self.probe.spin_for(0.02)               # the command, published just before the state
         return self.st.last, np.array(self.cmds.last.data)
@@ -316,6 +320,12 @@ def test_bad_input_is_refused_with_the_safe_command(launch_node, probe):
     assert st.status in OK and st.refused_states == 0 and np.isfinite(tau).all()
     st, tau = feeder.send(1_000_000)
     assert st.status in OK and st.refused_states == 0
+    # the streams are synchronized (same stamps): a state waits for the wrench of its stamp,
+    # however late (here 0.3 s, longer than wrench_max_age_s), and is answered with it
+    late_force = feeder.force * 1.01
+    st, tau = feeder.send(1_500_000, force=late_force, wrench_delay=0.3)
+    assert st.status in OK and st.refused_states == 0
+    assert st.lambda_measured[0] == pytest.approx(-late_force[0], rel=1e-12)
     # the safe command at the last valid state: K (q_m − q) − b q̇_m (paper K = 20, b = 5)
     safe = 20.0 * (x[4:6] - x[0:2]) - 5.0 * x[6:8]
     nan_pos = [x[0], math.nan, x[4], x[5]]
