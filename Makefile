@@ -5,6 +5,8 @@
 #   make fix        rewrite the wheel builder's Python paths in the venv's CMake files
 #   make build      colcon build into build/ install/ log/ (stamp based)
 #   make test       build, then pytest test/ inside tools/env.sh
+#   make demo       build, then the closed loop over ROS 2 (plant, controller, recorder) into out/;
+#                   MODE=realtime make demo for the realtime plant (default: the file's lockstep)
 #   make clean      remove build/ install/ log/
 #   make distclean  clean, and remove .venv
 
@@ -82,6 +84,15 @@ $(BUILD_STAMP): $(FIX_STAMP) $(BUILD_SRC)
 test: build
 	@echo "==> test: pytest test/"
 	@source tools/env.sh && pytest $(PYTEST_OPTS) test/
+
+# The demo: fjr_control/demo.py starts the installed nodes, records every sample and prints
+# the summary table (out/summary.json, out/<run>.npz, out/<run>.rrd, out/figures/).
+DEMO_CONFIG ?= config/paper_sane_start.yaml
+MODE ?=
+.PHONY: demo
+demo: build
+	@echo "==> demo: $(DEMO_CONFIG)$(if $(MODE), ($(MODE)),)"
+	@source tools/env.sh && python -m fjr_control.demo --config $(DEMO_CONFIG) --out out $(if $(MODE),--mode $(MODE),)
 
 clean:
 	rm -rf build install log
