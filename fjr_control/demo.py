@@ -31,6 +31,12 @@ SIGKILL after timeouts), and the demo writes
 
 and prints the same table as ``fjr-sim``. ``<run>`` is ``<config stem>_<mode>``.
 
+The recorder and the monitor run at a lower CPU priority (nice +``OBSERVER_NICE``):
+on a small machine four Python processes handling 1 kHz topics compete for the
+cores, and in realtime mode nothing waits for the observers — their deep queues let
+them catch up after the run, while a starved controller would answer late and the
+loop would suffer. In lockstep the loop waits for the controller only.
+
 Rows: one per joint state. ``tau`` is the controller's answer to that state (the
 command computed from it, as in ``fjr-sim``'s sampled mode), ``lam``/``sigma`` the
 plant's (constraint_state), ``force`` the measured wrench, ``x_ee`` the end effector
@@ -67,6 +73,7 @@ START_TIMEOUT_S = 30.0        # for a node to come up (imports, compiled code), 
 STOP_TIMEOUT_S = 10.0         # after SIGINT, before SIGTERM; and after SIGTERM, before SIGKILL
 DRAIN_TIMEOUT_S = 20.0        # after the plant's exit, for the monitor to take what is queued
 DOMAIN_IDS = range(1, 102)
+OBSERVER_NICE = 10            # recorder and monitor yield the CPU to plant and controller
 
 
 # --------------------------------------------------------------------------- processes
@@ -99,14 +106,15 @@ def executable(exe: str) -> Path:
 class Proc:
     """One node process, in its own session, output in <out>/logs/<name>.log."""
 
-    def __init__(self, name: str, args: list[str], log_dir: Path):
+    def __init__(self, name: str, args: list[str], log_dir: Path, *, nice: int = 0):
         self.name = name
         self.log = log_dir / f"{name}.log"
         self.cmd = [str(executable(name)), *args]
         env = dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
         with open(self.log, "wb") as fh:
             self.p = subprocess.Popen(self.cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                      stdin=subprocess.DEVNULL, start_new_session=True)
+                                      stdin=subprocess.DEVNULL, start_new_session=True,
+                                      preexec_fn=(lambda: os.nice(nice)) if nice else None)
 
     def running(self) -> bool:
         return self.p.poll() is None
@@ -327,7 +335,7 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float) -> int:
         recorder = None
         if executable("recorder").exists() and os.access(executable("recorder"), os.X_OK):
             recorder = procs["recorder"] = Proc("recorder", params + ["-p", "sink:=save", "-p", f"path:={rrd}"],
-                                                log_dir)
+                                                log_dir, nice=OBSERVER_NICE)
         else:
             notes["recorder"] = f"not run: {executable('recorder')} is not installed"
             print(f"demo: recorder {notes['recorder']}; going on without it")
@@ -359,6 +367,7 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float) -> int:
         if not mon.spin_until(lambda: mon.connected(plant_topics) or not plant.running(), START_TIMEOUT_S):
             problems.append("the plant's topics did not appear")
         mon.subscribe_joint_states()
+        os.nice(OBSERVER_NICE)        # the monitor too: plant and controller first (see module doc)
         t_start = time.monotonic()
         print(f"demo: nodes up ({', '.join(procs)}); the loop runs ...", flush=True)
 

@@ -12,14 +12,17 @@ module's own ROS_DOMAIN_ID; a probe node in the test process subscribes and publ
 * bad input (NaN, a missing joint, mismatched lengths, an old stamp, a bad wrench) →
   refused, counted, answered with the safe command; a valid state afterwards is answered;
 * bad parameter files and an unstable force-filter orientation → exit 2 naming the
-  parameter; the watchdog reports STALE; SIGTERM → exit 0.
+  parameter; the watchdog reports STALE; SIGTERM → exit 0;
+* the demo runner (``make demo``), briefly.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -457,3 +460,22 @@ def test_bad_parameters_exit_2_naming_the_parameter(bad_runs, name, needle):
     assert needle in lines[0], lines[0]
     if name in BAD:
         assert (CONFIG / "bad" / f"{name}.yaml").read_text().startswith("# Breaks:")
+
+
+# =========================================================================== the demo
+def test_demo_runs_the_loop_and_writes_the_summary(ros_env, tmp_path):
+    """``make demo``'s runner, short: nodes as processes, every state recorded, exit 0."""
+    out = tmp_path / "demo"
+    p = subprocess.run([sys.executable, "-m", "fjr_control.demo", "--config", str(SANE), "--out", str(out),
+                        "--duration", "0.5"], env=ros_env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "lockstep    [0,10]" in p.stdout and "real time" in p.stdout, p.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ok"] and s["samples"] == 501 and s["answered"] == 501 and s["refused_messages"] == 0
+    assert s["exit_codes"]["plant"] == 0 and s["exit_codes"]["controller"] == 0
+    assert s["wall_time_s"] > 0 and s["real_time_factor"] > 0 and s["commands_finite"]
+    from fjr_control.rundata import RunData
+
+    rd = RunData.load(out / "paper_sane_start_lockstep.npz")
+    ref, _ = run_sampled(*load_config(SANE), 0.5)
+    assert np.abs(rd["q"] - ref["q"]).max() < 1e-12
