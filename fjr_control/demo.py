@@ -46,6 +46,13 @@ state 0, so t is sim time; in realtime the plant runs on its safe torque until t
 controller's first answer, and the rows before it are dropped — the offset is printed
 and stored as ``controller_start_offset_s``).
 
+Realtime mode: the plant steps on its own wall-clock timer and applies the latest
+command at its next tick, so the loop has (at least) one period of delay that the
+lockstep loop and ``fjr-sim`` do not have; with Python nodes on a small machine the
+controller also skips states (it answers the newest). Expect it to differ from the
+lockstep run; how much depends on the gains and on the machine (the summary says how
+many states went unanswered).
+
 Exit status: 0 when every node behaved (plant exit 0, controller alive to the end and
 exit 0 on SIGINT) and every state was recorded and answered; 1 otherwise (the
 reason is printed); 2 for a bad configuration.

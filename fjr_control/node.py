@@ -16,9 +16,9 @@ and remapping apply. All are reliable (a lockstep plant must not lose a state; a
 best-effort "sensor data" publisher does not match a reliable subscription: configure
 the driver reliable). The two subscriptions keep only the newest message
 (``STATE_DEPTH`` = 1): a controller that falls behind a realtime stream answers the
-latest state, not a backlog of old ones (measured on a loaded 2-core machine at 1 kHz:
-with depth 10 it answered states ~10 periods old and the loop diverged). A lockstep
-plant has one state in flight, so nothing is lost there. Publishers: depth
+latest state, not a backlog of old ones (with depth 10, on a loaded 2-core machine at
+1 kHz, it answered states ~10 periods old). A lockstep plant has one state in flight,
+so nothing is lost there. Publishers: depth
 ``COMMAND_DEPTH``. An observer that must see every answer (a recorder, the demo's monitor)
 needs a deep *subscription* queue: its middleware takes each sample into the queue as
 it arrives, however late its Python callbacks run, and drops only when the queue is
@@ -237,9 +237,12 @@ class ControllerNode(Node):
         self.failure: Exception | None = None
 
         # Messages, allocated once.
+        # Float64MultiArray.data is filled in place through a numpy view of the message's own
+        # array('d') (the setter copies whatever it is given). Measured here per command:
+        # in-place view 0.25 µs, assigning a list 0.40 µs, assigning array('d', τ) 0.98 µs.
         cmd = self._cmd = Float64MultiArray()
         cmd.data = _float_array(n)
-        self._cmd_view = _view(cmd.data)         # the setter copies: view the message's own array
+        self._cmd_view = _view(cmd.data)
         st = self._st = ControllerState()
         self._st_stamp, self._st_state_stamp = st.header.stamp, st.state_stamp
         sizes = dict(q2d=k, e_p=k, e_p_dot=k, lambda_d=m, lambda_measured=m, lambda_tilde=m, e_lambda=m,
