@@ -11,10 +11,11 @@ the law starts at the measured state and blends into the task:
 
     q2d_b(t) = q2d(t) + b(t) (Δ0 + Δ̇0 t),   Δ0 = q2(0) − q2d(0),  Δ̇0 = q̇2(0) − q̇2d(0)
     λd_b(t)  = λd(t)  + b(t) (λ(0) − λd(0))
-    b(t) = 1 − S(t/T),  S(x) = 35x⁴ − 84x⁵ + 70x⁶ − 20x⁷ on [0, 1], S = 1 beyond
+    b(t) = 1 − S(t/T),  S(x) = x⁵ (126 − 420x + 540x² − 315x³ + 70x⁴) on [0, 1], S = 1 beyond
 
-``S`` is the C³ smoothstep, so q2d_b is C³ (the law needs up to the fourth
-derivative through w0; the jump of the fourth derivative at t = T is bounded). So
+``S`` is the C⁴ smoothstep (degree 9): the law uses q̈2d in z1d, its third
+derivative in N0 and its fourth in w0, so a C⁴ blend is what keeps τ continuous
+where the blend ends (a C³ one left a visible torque step at t = T). So
 e_p(0) = ė_p(0) = 0 and the law's convergence after t = T is the paper's.
 The same weight blends the backstepping errors (step1.py, step2.py): the law uses
 ``z1d_b = z1d − b(t) z̃1(0)`` and ``z2d_b = z2d − b(t) z̃2(0)``, so z̃1(0) = z̃2(0) = 0
@@ -31,15 +32,16 @@ import casadi as cs
 __all__ = ["references"]
 
 
-def smoothstep7(x):
-    return 35 * x**4 - 84 * x**5 + 70 * x**6 - 20 * x**7
+def smoothstep9(x):
+    """C⁴ smoothstep: S(0) = 0, S(1) = 1, derivatives 1–4 vanish at both ends."""
+    return x**5 * (126 - 420 * x + 540 * x**2 - 315 * x**3 + 70 * x**4)
 
 
 def blend_weight(t, T):
     """b(t) = 1 − S(t/T) for 0 ≤ t < T, 0 after; 0 everywhere when T = 0."""
     Tsafe = cs.fmax(T, 1e-12)
     x = t / Tsafe
-    return cs.if_else(cs.logic_and(T > 0, x < 1), 1 - smoothstep7(cs.fmax(x, 0)), 0)
+    return cs.if_else(cs.logic_and(T > 0, x < 1), 1 - smoothstep9(cs.fmax(x, 0)), 0)
 
 
 def references(t, th):

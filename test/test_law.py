@@ -175,8 +175,9 @@ def closed_loop_samples():
     samples = []
     T_b = float(cv["start.blend_time_s"])
     for k in (200, 500, 800, 1250):   # 0.2, 0.5, 0.8 s (blend on, with the 1 s blend), 1.25 s
-        if abs(rd["t"][k] - T_b) < 0.01:
-            k += 20                   # keep the stencil off the end of the blend
+        t_cap = (cv["rho_max"] - cv["u"]) / cv["v_rho"] if cv["v_rho"] > 0 else np.inf
+        while abs(rd["t"][k] - T_b) < 0.01 or abs(rd["t"][k] - t_cap) < 0.01:
+            k += 20                   # keep the stencil off the end of the blend and off ρ's cap (kinks)
         x = np.concatenate([rd["q"][k], rd["q2dot"][k], rd["qm"][k], rd["qmd"][k], rd["lam"][k], rd["e_lam"][k]])
         samples.append((float(rd["t"][k]), x, float(rd["V3"][k])))
     return ctrl.law.theta.copy(), ctrl.law.p0.copy(), samples, T_b
@@ -322,13 +323,13 @@ def np_blend(t, Tb):
     """b(t) = 1 − S(t/T), S(x) = 35x⁴ − 84x⁵ + 70x⁶ − 20x⁷ on [0, 1) (0 after, 0 if T = 0), b', b''."""
     if not (Tb > 0 and t < Tb):
         return 0.0, 0.0, 0.0
-    S = np.polynomial.Polynomial([0, 0, 0, 0, 35, -84, 70, -20])
+    S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])  # C⁴ smoothstep (reference.py)
     x = max(t, 0.0) / Tb
     return 1 - S(x), -S.deriv(1)(x) / Tb, -S.deriv(2)(x) / Tb ** 2
 
 
 def np_references(t, th):
-    """q2d, q̇2d, q̈2d, λd with the C³ start blend, written out (reference.py's doc)."""
+    """q2d, q̇2d, q̈2d, λd with the C⁴ start blend, written out (reference.py's doc)."""
     o, a, w, ph = th["q2d_offset"], th["q2d_amp"], th["q2d_omega"], th["q2d_phase"]
     q2d = o + a * np.sin(w * t + ph)
     q2d1 = a * w * np.cos(w * t + ph)
