@@ -350,7 +350,7 @@ class ControllerNode(Node):
         w_ns = self._w_ns
         if w_ns is None or w_ns < ns:
             if wait and self._synced:
-                self._pending = (ns, entry)      # answered from _on_wrench or the watchdog
+                self._pending = (ns, entry)      # answered from _on_wrench when its wrench arrives
                 self._waited += 1
                 return
             if w_ns is None:
@@ -405,7 +405,6 @@ class ControllerNode(Node):
         tau = ctrl.limit(out["tau"], self._ctx_tau_prev, self._ctx_dt, self._tau)
         c1 = time.perf_counter()
         if not np.isfinite(tau).all():
-            self._last_ns = ns
             self._refuse(ns, f"law output non-finite: τ_raw = {out['tau'].tolist()}")
             return
         self._lam_tilde[:] = out["lam_tilde"]
