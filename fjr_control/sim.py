@@ -19,6 +19,7 @@ Both print a summary table and write ``<out>/<name>_<mode>.json`` (the fields of
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import sys
 import time
@@ -78,7 +79,12 @@ def _prepare(pv: dict, cv: dict, compiled=None) -> tuple[Plant, Controller]:
     return plant, ctrl
 
 
-def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None) -> tuple[RunData, dict]:
+def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_periods: int = 0,
+                answer_every: int = 1) -> tuple[RunData, dict]:
+    """Sampled closed loop. ``delay_periods`` = d applies the command computed at sample k
+    over period k + d (a realtime plant applies the answer to state k one tick late:
+    d = 1); ``answer_every`` = a answers only every a-th state (the others hold the last
+    command), as an overloaded realtime controller does. Defaults: the lockstep loop."""
     plant, ctrl = _prepare(pv, cv, compiled)
     sim, law = plant.sim, ctrl.law
     n, m = plant.n, plant.robot.m
@@ -92,6 +98,8 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None) -> tuple[
     ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam]), o.t)
     tau = np.zeros(n)
     tau_prev = None
+    queue: collections.deque = collections.deque()
+    held = plant.safe_torque()  # what a plant applies before its first command
     t_wall = time.perf_counter()
     for k in range(steps + 1):
         o = sim.outputs()
@@ -113,7 +121,15 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None) -> tuple[
             break
         e_lam = law.advance_filter(e_lam, out["lam_tilde"], dt)
         tau_prev = tau.copy()
-        sim.step(tau)
+        if delay_periods or answer_every > 1:
+            queue.append(tau.copy() if k % answer_every == 0 else None)
+            if len(queue) > delay_periods:
+                c = queue.popleft()
+                if c is not None:
+                    held = c
+            sim.step(held)
+        else:
+            sim.step(tau)
     wall = time.perf_counter() - t_wall
     return rd, summary(rd, mode="sampled", control_rate_hz=pv["rate_hz"],
                        extra={"wall_time_s": wall, "real_time_factor": duration / wall})
