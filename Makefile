@@ -87,7 +87,7 @@ test: build
 
 # The demo: fjr_control/demo.py starts the installed nodes, records every sample and prints
 # the summary table (out/summary.json, out/<run>.npz, out/<run>.rrd, out/figures/).
-DEMO_CONFIG ?= config/paper_sane_start.yaml
+DEMO_CONFIG ?= config/tuned.yaml
 MODE ?=
 .PHONY: demo
 demo: build
