@@ -562,6 +562,12 @@ def run(args: list[str] | None = None) -> int:
         return _fail(e)
     except (KeyboardInterrupt, ExternalShutdownException) as e:
         stopped = type(e).__name__
+    except Exception as e:
+        if rclpy.ok():
+            raise
+        # rclpy's signal handler shut the context down while the executor was using it:
+        # RCLError "the given context is not valid" instead of ExternalShutdownException.
+        stopped = f"{type(e).__name__} after shutdown"
     else:
         stopped = "signal"                     # rclpy's handler shut the context down
     finally:
