@@ -12,8 +12,8 @@ is busy flushing.
 
 The conversion to Rerun — entity paths, timelines, the arm drawing, the blueprint — is
 ``fjr_control.rerun_log`` (ROS-free; ``log_run`` writes offline runs the same way). Every
-message is logged; rows are buffered and sent every ``flush_period_s`` (wall clock)
-with ``rr.send_columns`` (see rerun_log, "Batching"). The arm is drawn every
+message is logged; rows are buffered per topic and sent every ``flush_period_s`` (wall
+clock), one Arrow record batch per topic (see rerun_log, "Batching"). The arm is drawn every
 ``arm_every_n``-th joint state, with the latest contact wrench and controller state.
 
 Sinks (``sink``): ``save`` (an .rrd at ``path``), ``connect`` (a running viewer or gRPC
@@ -116,6 +116,9 @@ RECORDER_SCHEMA = Schema("recorder", [
     Param("queue_depth", "int", 1000, "Depth of every (reliable, keep-last) subscription.", min=1,
           max=1_000_000),
     Param("controller_state_topic", "string", "controller/state", "fjr/ControllerState topic."),
+    Param("executor", "string", "events", "rclpy executor: 'events' (rclpy.experimental.EventsExecutor, "
+          "C++: ≈ 3× less CPU per message here) or 'single_threaded' (SingleThreadedExecutor).",
+          choices=("events", "single_threaded")),
     Param("stats_path", "string", "", "If set: JSON with message counts, receive lag and flush times, "
           "written at exit."),
 ], checks=[_check_recorder])
@@ -352,6 +355,20 @@ class RecorderNode(Node):
         Path(path).write_text(json.dumps(out, indent=2))
 
 
+def make_executor(kind: str):
+    """The executor of parameter ``executor``.
+
+    Measured here (5 topics × 1 kHz, a counting node): SingleThreadedExecutor ≈ 70–80 %
+    of a core, EventsExecutor ≈ 25 %; idle ≈ 1–2 % both; both stop on SIGINT/SIGTERM with
+    this module's handlers (spin_once with a timeout returns to Python, where the
+    handlers run)."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def _fail(e: Exception) -> int:
     msg = first_line(e)
     if not msg.startswith("recorder: "):
@@ -383,7 +400,7 @@ def run(args: list[str] | None = None) -> int:
             node = RecorderNode()
         except ParameterError as e:
             return _fail(e)
-        executor = SingleThreadedExecutor()
+        executor = make_executor(node.values["executor"])
         executor.add_node(node)
         while not signals:
             executor.spin_once(timeout_sec=0.1)

@@ -543,7 +543,7 @@ class RunLogger:
 
     # -- flushing --------------------------------------------------------------------------
     def flush(self) -> None:
-        """Send every buffered row (``rr.send_columns``)."""
+        """Send every buffered row."""
         for g in self._groups.values():
             g.send(self.rec)
         self._send_arm()
