@@ -308,7 +308,7 @@ def build_run_data(mon: Monitor, pv: dict, cv: dict, mode: str):
 
 
 # --------------------------------------------------------------------------- the demo
-def run_demo(config: Path, out: Path, mode: str | None, duration: float) -> int:
+def run_demo(config: Path, out: Path, mode: str | None, duration: float, record: bool = True) -> int:
     from fjr_plant.params import ParameterError
 
     from .rundata import summary
@@ -340,7 +340,9 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float) -> int:
         ctrl_args = params + (["-p", "use_sim_time:=false"] if mode == "realtime" else [])
         procs["controller"] = Proc("controller", ctrl_args, log_dir)
         recorder = None
-        if executable("recorder").exists() and os.access(executable("recorder"), os.X_OK):
+        if not record:
+            notes["recorder"] = "not run: --no-recorder"
+        elif executable("recorder").exists() and os.access(executable("recorder"), os.X_OK):
             recorder = procs["recorder"] = Proc("recorder", params + ["-p", "sink:=save", "-p", f"path:={rrd}"],
                                                 log_dir, nice=OBSERVER_NICE)
         else:
@@ -496,8 +498,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
                     help="the plant's timing_mode (default: the file's)")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds (default 10)")
+    ap.add_argument("--no-recorder", action="store_true", help="run without the Rerun recorder")
     a = ap.parse_args(argv)
-    return run_demo(Path(a.config), Path(a.out), a.mode, a.duration)
+    return run_demo(Path(a.config), Path(a.out), a.mode, a.duration, record=not a.no_recorder)
 
 
 if __name__ == "__main__":
