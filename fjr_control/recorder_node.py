@@ -211,6 +211,7 @@ class RecorderNode(Node):
                              deflection_scale=v["deflection_scale"])
         self.counts = dict.fromkeys(TOPICS, 0)
         self.refused = dict.fromkeys(TOPICS, 0)
+        self.lost = dict.fromkeys(TOPICS, 0)
         self._warned = -math.inf
         self._arm_every = v["arm_every_n"]
         self._arm_index: dict = {}
@@ -220,6 +221,7 @@ class RecorderNode(Node):
         self._stats = bool(v["stats_path"])
         self._lag: dict[str, list] = {k: [] for k in TOPICS}
         self._flush_s: list[float] = []
+        self._stamps: dict[str, list[int]] = {}     # topic → [first, last] stamp (stats only)
         self._closed = False
 
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["queue_depth"],
@@ -232,9 +234,11 @@ class RecorderNode(Node):
                      "controller_state": self._on_controller_state}
         self.subs = {}
         for key, topic in topics.items():
-            events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self.get_logger().error(
-                f"'{t}': a publisher's QoS is incompatible with this reliable subscription ({ev.last_policy_kind}); "
-                "its messages are not received"))
+            events = SubscriptionEventCallbacks(
+                incompatible_qos=lambda ev, t=topic: self.get_logger().error(
+                    f"'{t}': a publisher's QoS is incompatible with this reliable subscription "
+                    f"({ev.last_policy_kind}); its messages are not received"),
+                message_lost=lambda ev, k=key: self._on_lost(k, ev.total_count_change))
             self.subs[key] = self.create_subscription(types[key], topic, callbacks[key], qos,
                                                       event_callbacks=events)
         self.create_timer(v["flush_period_s"], self.flush)
@@ -251,7 +255,18 @@ class RecorderNode(Node):
         t = stamp_ns(stamp.sec, stamp.nanosec)
         if self._stats:
             self._lag[key].append(time.time_ns() - t)
+            self._stamps.setdefault(key, [t, t])[1] = t
         return t
+
+    def _on_lost(self, key: str, count: int) -> None:
+        """DDS reports samples that never reached this subscription (e.g. a publisher's
+        keep-last history overwrote them before they were delivered)."""
+        self.lost[key] += count
+        now = time.monotonic()
+        if now - self._warned >= WARN_PERIOD_S:
+            self._warned = now
+            self.get_logger().warning(f"'{key}': {self.lost[key]} message(s) lost before reaching the recorder "
+                                      "(reported by DDS); the publisher's history may be too shallow")
 
     def _refuse(self, key: str, err: Exception) -> None:
         self.refused[key] += 1
@@ -322,7 +337,9 @@ class RecorderNode(Node):
         topics = dict(TOPICS, controller_state=self.values["controller_state_topic"])
         s = ", ".join(f"{topics[k]}={c}" for k, c in self.counts.items())
         bad = {k: c for k, c in self.refused.items() if c}
-        return f"messages received: {s}" + (f"; not logged: {bad}" if bad else "")
+        lost = {k: c for k, c in self.lost.items() if c}
+        return (f"messages received: {s}" + (f"; not logged: {bad}" if bad else "")
+                + (f"; lost in DDS: {lost}" if lost else ""))
 
     def close(self) -> None:
         """Send what is buffered, flush and close the sinks (idempotent)."""
@@ -346,11 +363,12 @@ class RecorderNode(Node):
             return {"p50_ms": float(np.percentile(x, 50)), "p99_ms": float(np.percentile(x, 99)),
                     "max_ms": float(x.max()), "mean_ms": float(x.mean())}
         f = np.asarray(self._flush_s)
-        out = {"counts": self.counts, "refused": self.refused,
+        out = {"counts": self.counts, "refused": self.refused, "lost_reported_by_dds": self.lost,
                "lag_receive_minus_stamp": {k: pct(v) for k, v in self._lag.items()},
                "flushes": int(f.size), "flush_total_s": float(f.sum()),
                "flush_max_ms": float(f.max() * 1e3) if f.size else None,
-               "values_logged": self.log.values_logged}
+               "values_logged": self.log.values_logged,
+               "first_last_stamp_ns": self._stamps}
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps(out, indent=2))
 
