@@ -484,6 +484,28 @@ def test_bad_sink_parameters_exit_2_and_the_plant_keeps_publishing(ros_domain, r
         probe.close()
 
 
+def _stop_group(proc: subprocess.Popen, wait_s: float = 3.0) -> None:
+    """Stop a process started with start_new_session=True and everything in its group:
+    the ``rerun`` script starts the viewer binary as a child, which outlives a signal to
+    the script alone."""
+    import os
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end:
+            proc.poll()                      # reap the script, so only live members remain
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.1)
+    proc.poll()
+
+
 def test_connect_and_save_both_get_every_message(ros_domain, tmp_path, launch_node):
     """sink=connect+save against a real Rerun gRPC server (``rerun --port P --save``)."""
     import shutil
@@ -518,13 +540,7 @@ def test_connect_and_save_both_get_every_message(ros_domain, tmp_path, launch_no
     finally:
         if probe is not None:
             probe.close()
-        if server.poll() is None:
-            server.send_signal(signal.SIGINT)
-            try:
-                server.wait(10)
-            except subprocess.TimeoutExpired:
-                server.kill()
-                server.wait(5)
+        _stop_group(server)
     assert "unable to connect" not in rec.stdout + rec.stderr
     own, remote = read_rrd(tmp_path / "own.rrd"), read_rrd(server_rrd)
     for p in ("/joint_states/position/elbow", "/controller/state/v3", "/effort_controller/commands/shoulder_rotor"):
