@@ -7,6 +7,8 @@
 #   make test       build, then pytest test/ inside tools/env.sh
 #   make demo       build, then the closed loop over ROS 2 (plant, controller, recorder) into out/;
 #                   MODE=realtime make demo for the realtime plant (default: the file's lockstep)
+#   make bench      benchmarks into bench/results/ (figures, not tests)
+#   make study      the study of the parameters the paper leaves open
 #   make clean      remove build/ install/ log/
 #   make distclean  clean, and remove .venv
 
@@ -99,3 +101,18 @@ clean:
 
 distclean: clean
 	rm -rf $(VENV)
+
+# Benchmarks: figures, not tests (bench/README.md). Each prints a table and writes
+# bench/results/<name>.json, where the README's figures come from.
+BENCH_RECORDER_SECONDS ?= 60
+.PHONY: bench study
+bench: build
+	@echo "==> bench: plant, controller, delay tolerance, recorder ($(BENCH_RECORDER_SECONDS) s)"
+	@source tools/env.sh && python bench/bench_plant.py && python bench/bench_controller.py \
+	  && python bench/bench_delay.py && python bench/bench_recorder.py --seconds $(BENCH_RECORDER_SECONDS)
+
+# The study of the open parameters (control_law.md §6): ~1 min (paper law), ~6 min (tuned).
+study: build
+	@source tools/env.sh && python bench/study.py --config config/paper_sane_start.yaml \
+	  && python bench/study.py --config config/tuned.yaml --base nominal_acceleration=reference --fine \
+	     --out bench/results/study_reference.json

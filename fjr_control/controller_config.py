@@ -122,8 +122,9 @@ CONTROLLER_SCHEMA = Schema("controller", [
     _vec("torque_limit", [1e9, 1e9], "|τ_i| ≤ limit (saturation after the law).", "N·m", 0.0, 1e12),
     _vec("torque_rate_limit", [0.0, 0.0], "|τ̇_i| ≤ limit between samples; 0 = off.", "N·m/s", 0.0, 1e12),
     # node
-    Param("state_timeout_s", "double", 0.1, "Watchdog: no valid state for this long (sim or wall time) → "
-          "status STALE and the safe command.", min=1e-3, max=60.0, unit="s"),
+    Param("state_timeout_s", "double", 0.1, "Watchdog: no valid state for this long (wall time) → status "
+          "STALE, one ~/state message and a warning; no command is sent while stale (the plant or driver "
+          "holds its own safe torque).", min=1e-3, max=60.0, unit="s"),
     Param("brake_damping", "double", 5.0, "b of the safe command.", min=0.0, max=1e6, unit="N·m·s/rad"),
     Param("joint_states_topic", "string", "joint_states", "Input: sensor_msgs/JointState."),
     Param("wrench_topic", "string", "contact_wrench", "Input: geometry_msgs/WrenchStamped (surface on EE)."),

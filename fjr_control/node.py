@@ -148,7 +148,7 @@ __doc__ += "\n" + SAFE_COMMAND_DOC + "\n"
 __all__ = ["ControllerNode", "main", "run", "STATE_DEPTH", "COMMAND_DEPTH"]
 
 STATE_DEPTH = 1               # joint_states / contact_wrench subscriptions (reliable, newest only)
-COMMAND_DEPTH = 10            # command publisher (reliable); ~/state too
+COMMAND_DEPTH = 1000  # publishers: deep writer history so a slow reliable observer loses nothing at 1 kHz
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused states
 WATCHDOG_TICKS = 10           # watchdog checks per state_timeout_s
 

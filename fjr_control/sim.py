@@ -51,7 +51,8 @@ def load_config(path: str | Path, overrides: dict | None = None) -> tuple[dict, 
 def _meta(plant: Plant, ctrl: Controller, mode: str) -> dict:
     pv, cv = plant.values, ctrl.values
     return {"mode": mode, "joint_names": pv["joint_names"], "rotor_joint_names": pv["rotor_joint_names"],
-            "link_lengths": pv["link_lengths"], "constraint.kind": pv["constraint.kind"],
+            "link_lengths": pv["link_lengths"], "joint_stiffness": pv["joint_stiffness"],
+            "constraint.kind": pv["constraint.kind"],
             "constraint.normal_angle": pv["constraint.normal_angle"], "constraint.offset": pv["constraint.offset"],
             "dependent_joints": pv["constraint.dependent_joints"],
             "independent_joints": plant.partition.independent, "control_rate_hz": pv["rate_hz"]}

@@ -122,7 +122,8 @@ __doc__ += SAFE_TORQUE_DOC + "\n"
 
 __all__ = ["PlantNode", "main", "run", "PUBLISHER_DEPTH", "COMMAND_DEPTH", "EXIT_BAD_PARAMETERS"]
 
-PUBLISHER_DEPTH = 10          # state publishers (reliable); /clock too
+PUBLISHER_DEPTH = 1000        # state publishers (reliable); /clock too. Deep writer history: with
+                              # keep-last 10 a slow reliable reader (a recorder) lost samples at 1 kHz
 COMMAND_DEPTH = 10            # effort_controller/commands subscription (reliable)
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused commands
 SUBSCRIBER_POLL_S = 0.02      # lockstep: how often to look for joint_states subscribers

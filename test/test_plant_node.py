@@ -133,6 +133,7 @@ class TestRealtime:
         cs = probe.subscribe(ConstraintState, "constraint_state")
         assert probe.wait_for_subscribers(pub, 1, START_TIMEOUT), realtime_plant.log_tail()
         assert probe.spin_until(lambda: len(cs) > 0, START_TIMEOUT)
+        assert probe.spin_until(lambda: len(cs) > 0, START_TIMEOUT), realtime_plant.log_tail()  # a first message
         base = cs.last.refused_commands
 
         def applied(tau):
