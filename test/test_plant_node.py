@@ -133,7 +133,6 @@ class TestRealtime:
         cs = probe.subscribe(ConstraintState, "constraint_state")
         assert probe.wait_for_subscribers(pub, 1, START_TIMEOUT), realtime_plant.log_tail()
         assert probe.spin_until(lambda: len(cs) > 0, START_TIMEOUT)
-        assert probe.spin_until(lambda: len(cs) > 0, START_TIMEOUT), realtime_plant.log_tail()  # a first message
         base = cs.last.refused_commands
 
         def applied(tau):
@@ -142,7 +141,7 @@ class TestRealtime:
 
         pub.publish(command(good))
         assert probe.spin_until(applied(good), 5.0), cs.last
-        assert probe.spin_until(lambda: np.array_equal(js.last.effort[2:], good), 1.0)   # rotor effort = τ
+        assert probe.spin_until(lambda: len(js) and np.array_equal(js.last.effort[2:], good), 1.0)  # rotor effort = τ
 
         bad = [[math.nan, 0.0], [0.0, math.inf], [1.0, 2.0, 3.0], [2e6, 0.0]]  # max_abs_torque 1e6
         for b in bad:
