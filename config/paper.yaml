@@ -65,8 +65,8 @@
     dN_bar: [1.0, 1.0]                                    # ours (study): bounds that cover the measured |ΔN| (≈ 8–100) make the 1 kHz torque chatter (TV ≥ 2400 N·m/s)
     dw_bar: [1.0, 1.0]                                    # ours (study): 1 to 300 change the errors by < 2 %
     u: 1.0                                                # ours: ρ(0) = 1, gentle robust terms at the start
-    v_rho: 1.0                                            # ours: ρ = 1 + t reaches its cap at 4 s; the study's nominal-only optimum 20 diverged with estimates 0.8 or one period of delay (bench_delay.py)
-    rho_max: 5.0                                          # ours (study): cap on ρ; 20 and above chatter or diverge at 1 kHz
+    v_rho: 2.0                                            # ours: ρ = 1 + 4 tanh(2t/4) (smooth cap, step1.py) is within 1 % of ρ_max by 5 s; the study's nominal-only optimum 20 diverged with estimates 0.8 or one period of delay (bench_delay.py)
+    rho_max: 5.0                                          # ours (study): smooth cap on ρ; 20 and above chatter or diverge at 1 kHz
     nominal_acceleration: model                           # ours: the paper's law (q̈2 of f0 from the reduced dynamics (6) with φ0; step2.py)
     delta_weighted: false                                 # ours: the paper's law (δ's tanh of E^T z̃2)
     force_filter_orientation: as_given                    # ours: Λ_λ as written; a wrong sign stops start-up (step1.py)

@@ -16,8 +16,8 @@
     nominal_acceleration: reference      # [model] f0 uses q̈2d + Λ ė_p instead of M_⁻¹(…) with φ0 (step2.py)
     # --- open parameters, chosen by bench/study.py --base nominal_acceleration=reference --fine
     #     (bench/results/study_reference.json) and a last probe of ρ_max
-    v_rho: 1.0                           # ρ = 1 + t reaches its cap at 3.3 s, after the start transient: 20 (the
-                                         #   nominal-only optimum) diverged with estimates 0.8; 1 and 2 keep every robustness case
+    v_rho: 2.0                           # initial slope of the smoothly capped ρ (step1.py), within 1 % of ρ_max by 5 s; 20
+                                         #   (the nominal-only optimum) diverged with estimates 0.8; 1–3 keep every robustness case
     rho_max: 4.3                         # [uncapped] below the chatter cliff at ρ·Δφ̄ ≈ 1.4–1.5 (ρ_max 4.6: 1.01e-3 rad but
                                          #   1 % from the cliff; 5.0: TV 110 N·m/s; Δφ̄ 0.45 at ρ 4.3 diverges)
     dphi_bar: [0.3, 0.3]                 # covers |Δφ| = 0.2 kg

@@ -95,11 +95,11 @@ CONTROLLER_SCHEMA = Schema("controller", [
     _vec("dphi_bar", [0.3, 0.3], "Δφ̄ ≥ |Δφ| per link mass (paper: open).", "kg", 0.0, 1e6),
     _vec("dN_bar", [1.0, 1.0], "ΔN̄ per joint (paper: open).", "", 0.0, 1e9),
     _vec("dw_bar", [1.0, 1.0], "Δw̄ per joint (paper: open).", "", 0.0, 1e9),
-    Param("u", "double", 1.0, "ρ(t) = min(u + v_ρ t, ρ_max): u (paper: open).", min=0.0, max=1e6),
-    Param("v_rho", "double", 1.0, "v_ρ (paper: open; ours: 1 — a fast ramp (20) raises ρ during the start "
-          "transient and diverged with estimates 0.8 or one period of delay).", min=0.0, max=1e6, unit="1/s"),
-    Param("rho_max", "double", 5.0, "Cap on ρ (ours; paper: uncapped; study: 5 — above ~20 the 1 kHz torque "
-          "chatters or diverges).", min=0.0, max=1e12),
+    Param("u", "double", 1.0, "ρ(t) = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u)): u (paper: open).", min=0.0, max=1e6),
+    Param("v_rho", "double", 2.0, "v_ρ, the initial slope of ρ (paper: open; ours: 2 — a fast ramp (20) raises ρ "
+          "during the start transient and diverged with estimates 0.8 or one period of delay).", min=0.0, max=1e6, unit="1/s"),
+    Param("rho_max", "double", 5.0, "Smooth cap on ρ (ours; paper: uncapped; study: 5 — above ~20 the 1 kHz "
+          "torque chatters or diverges).", min=0.0, max=1e12),
     Param("nominal_acceleration", "string", "model",
           "q̈2 in the nominal vector field f0 of N0, w0: 'model' = reduced dynamics (6) with φ0 (paper); "
           "'reference' = q̈2d + Λ ė_p (ours; step2.py).", choices=("model", "reference")),

@@ -42,7 +42,7 @@ class LawLayout:
             ("dphi_bar", n),       # Δφ̄ ≥ |Δφ|
             ("dN_bar", n),         # ΔN̄ ≥ |ΔN|
             ("dw_bar", n),         # Δw̄ ≥ |Δw|
-            ("u", 1),              # ρ(t) = min(u + v_ρ t, ρ_max)
+            ("u", 1),              # ρ(t) = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u))  (step1.py)
             ("v_rho", 1),
             ("rho_max", 1),
             ("q2d_offset", k),     # q2d(t) = offset + amp sin(omega t + phase) (+ start blend)

@@ -5,7 +5,7 @@
     q_r = [e_λ; q̇2d + Λ e_p],   s = q_r − E2^T q̇2 = [e_λ; ė_p + Λ e_p]
     q̇_r = [ė_λ; q̈2d + Λ ė_p]
     v = T q_r,   a = Ṫ q_r + T q̇_r                            (regressor arguments)
-    ρ(t) = min(u + v_ρ t, ρ_max)                              (paper: u + vt, uncapped)
+    ρ(t) = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u))            (paper: u + vt, uncapped)
     φ1_i = (Δφ̄_i + η1_i) tanh(ρ (Y^T T s)_i)                   (Σ_jk s_j (T^T)_jk Y_ki)
     z1d = Y (φ0 + φ1) + B − A^T λ + (T^T)⁻¹ ψ s                (7)
 
@@ -26,8 +26,11 @@ elbow-down branch (elbow −1.948 rad at q2 = 0.5); the elbow-up branch (0.948) 
 ``force_filter_orientation: auto``.
 
 *Departure:* the cap ρ_max on ρ (control_law.md §6): the paper's ρ grows without
-bound, which under sampled control makes the robust terms chatter. ρ_max = ∞
-(a large number) recovers the paper.
+bound, which under sampled control makes the robust terms chatter. The cap is
+smooth: ρ starts as the paper's u + v_ρ t (same value and slope at t = 0) and tends
+to ρ_max. A hard cap min(u + v_ρ t, ρ_max) makes ρ̇ jump to 0, and w0 carries
+ρ̇ (ΔN̄ + η2) P z̃1, so the torque jumped and rang where ρ met the cap (seen in the
+demo's Fig. 5 at t = 3.3 s). A large ρ_max recovers the paper for t ≪ ρ_max/v_ρ.
 """
 
 from __future__ import annotations
@@ -77,7 +80,8 @@ def step1(F: PaperFrame, th: dict) -> Step1:
     q_r_dot = cs.vertcat(e_lam_dot, q2d_ddot + Lam * e_p_dot)
     v = F.T @ q_r
     a = F.Tdot @ q_r + F.T @ q_r_dot
-    rho = cs.fmin(th["u"] + th["v_rho"] * t, th["rho_max"])
+    span = cs.fmax(th["rho_max"] - th["u"], 1e-12)
+    rho = th["u"] + span * cs.tanh(th["v_rho"] * t / span)
     Y = F.regressor(v, a)
     xi = Y.T @ (F.T @ s)
     phi1 = (th["dphi_bar"] + th["eta1"]) * cs.tanh(rho * xi)
