@@ -165,10 +165,7 @@ def test_lyapunov_identity_and_bound():
     tI = t[I]
     # left out of the checks: the first 50 ms (z̃2 jumps by ~5 in a few ms, too fast for the
     # differences) and the stencils across the end of the blend (q2d's 4th derivative jumps there)
-    # and across the kink of ρ = min(u + v_ρ t, ρ_max) where ρ̇ jumps to 0
-    t_cap = (cv["rho_max"] - cv["u"]) / cv["v_rho"] if cv["v_rho"] > 0 else np.inf
-    ok = ((tI >= 0.05) & (np.abs(tI - cv["start.blend_time_s"]) > 2.5 * h)
-          & (np.abs(tI - t_cap) > 2.5 * h))
+    ok = (tI >= 0.05) & (np.abs(tI - cv["start.blend_time_s"]) > 2.5 * h)
     resid = Vd - (-W + Pi)
     scale = W[ok].max()
     rel = np.abs(resid[ok]).max() / scale

@@ -175,9 +175,8 @@ def closed_loop_samples():
     samples = []
     T_b = float(cv["start.blend_time_s"])
     for k in (200, 500, 800, 1250):   # 0.2, 0.5, 0.8 s (blend on, with the 1 s blend), 1.25 s
-        t_cap = (cv["rho_max"] - cv["u"]) / cv["v_rho"] if cv["v_rho"] > 0 else np.inf
-        while abs(rd["t"][k] - T_b) < 0.01 or abs(rd["t"][k] - t_cap) < 0.01:
-            k += 20                   # keep the stencil off the end of the blend and off ρ's cap (kinks)
+        while abs(rd["t"][k] - T_b) < 0.01:
+            k += 20                   # keep the stencil off the end of the blend
         x = np.concatenate([rd["q"][k], rd["q2dot"][k], rd["qm"][k], rd["qmd"][k], rd["lam"][k], rd["e_lam"][k]])
         samples.append((float(rd["t"][k]), x, float(rd["V3"][k])))
     return ctrl.law.theta.copy(), ctrl.law.p0.copy(), samples, T_b
@@ -253,7 +252,7 @@ def test_w0_equals_term_by_term_formula(capped, nominal_reference):
     for i in range(30):
         theta = random_theta(rng, rho_max=3.0 if capped else 1e6, nominal_reference=nominal_reference)
         th = LAYOUT.unpack(theta)
-        # past the blend and past the cap (u + v_ρ t > 3), or before the cap (half in the blend)
+        # past the blend and near the (smooth) cap, u + v_ρ t > 3; or well below it (half in the blend)
         t = rng.uniform(6.0, 10.0) if capped else (rng.uniform(0.0, 0.99) if i % 2 else rng.uniform(1.0, 3.0))
         x = random_X(rng)
         (w0, LN0, e_lam_dot, q2d_ddot, q2d_dot, q2dot, q2dd_nom, T, Tdot, s, rho, z1t, N0, z1dot,
@@ -261,8 +260,10 @@ def test_w0_equals_term_by_term_formula(capped, nominal_reference):
         T, Tdot = T.reshape(N, N, order="F"), Tdot.reshape(N, N, order="F")
         raw_rho = th["u"][0] + th["v_rho"][0] * t
         assert (raw_rho > th["rho_max"][0]) == capped
-        rho_dot = 0.0 if capped else th["v_rho"][0]
-        assert_allclose(rho, min(raw_rho, th["rho_max"][0]), rtol=1e-15)
+        # the smooth cap (step1.py): ρ = u + span tanh(v t / span), ρ̇ = v sech²(v t / span)
+        span = max(th["rho_max"][0] - th["u"][0], 1e-12)
+        rho_dot = th["v_rho"][0] / np.cosh(th["v_rho"][0] * t / span) ** 2
+        assert_allclose(rho, th["u"][0] + span * np.tanh(th["v_rho"][0] * t / span), rtol=1e-14)
         w = nominal_reference
         q2dd_0 = (1 - w) * q2dd_nom + w * (q2d_ddot + th["Lambda"] * (q2d_dot - q2dot))   # f0's q̈2
         s_dot0 = np.concatenate([e_lam_dot, q2d_ddot + th["Lambda"] * (q2d_dot - q2dot) - q2dd_0])
@@ -372,7 +373,8 @@ def np_law(x, t, theta, p0, N0, w0):
     v = fr.T @ q_r
     a = fr.Td @ q_r + fr.T @ q_r_dot
     Y = PM @ col(ROBOT.Y(q, fr.qdot, PM.T @ v, PM.T @ a, p0)).reshape(N, N)
-    rho = min(th["u"][0] + th["v_rho"][0] * t, th["rho_max"][0])
+    span = max(th["rho_max"][0] - th["u"][0], 1e-12)
+    rho = th["u"][0] + span * np.tanh(th["v_rho"][0] * t / span)     # smooth cap (step1.py)
     phi1 = (th["dphi_bar"] + th["eta1"]) * np.tanh(rho * (Y.T @ fr.T @ s))
     TinvT = np.linalg.inv(fr.T.T)
     B = K * q_p
