@@ -109,7 +109,7 @@ BENCH_RECORDER_SECONDS ?= 60
 bench: build
 	@echo "==> bench: plant, controller, delay tolerance, recorder ($(BENCH_RECORDER_SECONDS) s)"
 	@source tools/env.sh && python bench/bench_plant.py && python bench/bench_controller.py \
-	  && python bench/bench_delay.py && python bench/bench_recorder.py --seconds $(BENCH_RECORDER_SECONDS)
+	  && python bench/bench_delay.py && python bench/bench_robustness.py && python bench/bench_recorder.py --seconds $(BENCH_RECORDER_SECONDS)
 
 # The study of the open parameters (control_law.md §6): ~1 min (paper law), ~6 min (tuned).
 study: build
