@@ -139,7 +139,8 @@ from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ControllerState
 from fjr_plant.params import ParameterError
-from fjr_plant.ros_params import EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters, first_line
+from fjr_plant.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
+                                  exit_bad_start)
 
 from .controller_config import CONTROLLER_SCHEMA, SAFE_COMMAND_DOC, build_controller, check_force_orientation
 
@@ -532,11 +533,8 @@ class ControllerNode(Node):
 
 
 def _fail(e: Exception) -> int:
-    msg = first_line(e)
-    if not msg.startswith("controller: "):
-        msg = "controller: " + msg
-    print(f"fjr {msg}", file=sys.stderr, flush=True)
-    return EXIT_BAD_PARAMETERS
+    """One line naming the problem, then exit 2 at once (ros_params.exit_bad_start)."""
+    return exit_bad_start("controller", e)
 
 
 def run(args: list[str] | None = None) -> int:

@@ -58,7 +58,8 @@ from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState, ControllerState
 from fjr_plant.params import Param, ParameterError, Schema
-from fjr_plant.ros_params import EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters, first_line
+from fjr_plant.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
+                                  exit_bad_start)
 
 from .rerun_log import CONTROLLER_ARRAY_FIELDS, Geometry, RunLogger, make_blueprint, stamp_ns
 
@@ -388,11 +389,8 @@ def make_executor(kind: str):
 
 
 def _fail(e: Exception) -> int:
-    msg = first_line(e)
-    if not msg.startswith("recorder: "):
-        msg = "recorder: " + msg
-    print(f"fjr {msg}", file=sys.stderr, flush=True)
-    return EXIT_BAD_PARAMETERS
+    """One line naming the problem, then exit 2 at once (ros_params.exit_bad_start)."""
+    return exit_bad_start("recorder", e)
 
 
 def run(args: list[str] | None = None) -> int:

@@ -114,7 +114,7 @@ from fjr.msg import ConstraintState
 from .codegen import compile_function
 from .params import ParameterError
 from .plant_config import PLANT_SCHEMA, SAFE_TORQUE_DOC, build_plant
-from .ros_params import EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters, first_line
+from .ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters, exit_bad_start)
 from .ros_params import parameter_descriptor  # noqa: F401  (re-exported: it used to live here)
 from .simulator import build_outputs
 
@@ -392,11 +392,8 @@ class PlantNode(Node):
 
 
 def _fail(e: Exception) -> int:
-    msg = first_line(e)
-    if not msg.startswith("plant: "):
-        msg = "plant: " + msg
-    print(f"fjr {msg}", file=sys.stderr, flush=True)
-    return EXIT_BAD_PARAMETERS
+    """One line naming the problem, then exit 2 at once (ros_params.exit_bad_start)."""
+    return exit_bad_start("plant", e)
 
 
 def run(args: list[str] | None = None) -> int:

@@ -24,6 +24,8 @@ from __future__ import annotations
 import array
 import difflib
 import math
+import os
+import sys
 
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
@@ -87,6 +89,24 @@ def declare_schema_parameters(node, schema: Schema) -> dict:
         value = p.check(given[p.name], where) if p.name in given else p.default
         node.declare_parameter(p.name, value, parameter_descriptor(p), ignore_override=True)
     return schema.validate({p.name: plain(node.get_parameter(p.name).value) for p in schema.params})
+
+
+def exit_bad_start(node: str, e: Exception):
+    """Print one line ``fjr <node>: <problem>`` on stderr and end the process with
+    EXIT_BAD_PARAMETERS at once.
+
+    ``os._exit``, not a return to ``sys.exit``: releasing a half-built rclpy node (the
+    exception's traceback holds it) or tearing the interpreter down can deadlock with
+    the middleware's threads — seen: a recorder hung for over 60 s after printing its
+    error line (faulthandler: in the ``except`` block releasing the exception). At a
+    failed start nothing ran, so nothing is lost by skipping the teardown.
+    """
+    msg = first_line(e)
+    if not msg.startswith(node + ": "):
+        msg = f"{node}: {msg}"
+    print(f"fjr {msg}", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(EXIT_BAD_PARAMETERS)
 
 
 def first_line(text) -> str:
