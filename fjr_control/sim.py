@@ -71,6 +71,16 @@ class _Task:
         return (o + a * np.sin(w * t + ph), a * w * np.cos(w * t + ph), lo + la * np.sin(lw * t + lph))
 
 
+def _record(rd: RunData, task: "_Task", ind: list[int], o, out: dict, e_lam, tau, compute_time_s: float) -> None:
+    """One RunData row from the plant's outputs ``o`` and the law's outputs ``out`` at o.t."""
+    q2d_t, q2d_dot_t, lamd_t = task(o.t)
+    rd.append(t=o.t, q=o.q, qd=o.qd, qm=o.qm, qmd=o.qmd, lam=o.lam, lamd=out["lamd"], lamd_task=lamd_t,
+              q2=o.q[ind], q2dot=o.qd[ind], q2d=out["q2d"], q2d_dot=out["q2d_dot"], q2d_task=q2d_t,
+              q2d_dot_task=q2d_dot_t, e_lam=e_lam, s=out["s"], z1_tilde=out["z1_tilde"],
+              z2_tilde=out["z2_tilde"], rho=out["rho"], V3=out["V3"], tau_raw=out["tau"], tau=tau,
+              x_ee=o.x_ee, force=o.force, sigma=o.sigma, sigma_dot=o.sigma_dot, compute_time_s=compute_time_s)
+
+
 def _prepare(pv: dict, cv: dict, compiled=None) -> tuple[Plant, Controller]:
     plant = build_plant(pv, compiled=compiled)
     ctrl = build_controller(cv, compiled=compiled)
@@ -111,13 +121,7 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_per
         c1 = time.perf_counter_ns()
         if not np.all(np.isfinite(tau)):
             raise FloatingPointError(f"non-finite torque at t = {t:.4f} s")
-        q2d_t, q2d_dot_t, lamd_t = task(t)
-        rd.append(t=t, q=o.q, qd=o.qd, qm=o.qm, qmd=o.qmd, lam=o.lam, lamd=out["lamd"], lamd_task=lamd_t,
-                  q2=o.q[ind], q2dot=o.qd[ind], q2d=out["q2d"], q2d_dot=out["q2d_dot"], q2d_task=q2d_t,
-                  q2d_dot_task=q2d_dot_t, e_lam=e_lam, s=out["s"], z1_tilde=out["z1_tilde"],
-                  z2_tilde=out["z2_tilde"], rho=out["rho"], V3=out["V3"], tau_raw=out["tau"], tau=tau,
-                  x_ee=o.x_ee, force=o.force, sigma=o.sigma, sigma_dot=o.sigma_dot,
-                  compute_time_s=(c1 - c0) * 1e-9)
+        _record(rd, task, ind, o, out, e_lam, tau, (c1 - c0) * 1e-9)
         if k == steps:
             break
         e_lam = law.advance_filter(e_lam, out["lam_tilde"], dt)
@@ -216,12 +220,7 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
         np.clip(out["tau"], -ctrl.torque_limit, ctrl.torque_limit, out=tau)
         if not np.all(np.isfinite(xc)):
             raise FloatingPointError(f"non-finite state at t = {t:.4f} s")
-        q2d_t, q2d_dot_t, lamd_t = task(t)
-        rd.append(t=t, q=o.q, qd=o.qd, qm=o.qm, qmd=o.qmd, lam=o.lam, lamd=out["lamd"], lamd_task=lamd_t,
-                  q2=o.q[ind], q2dot=o.qd[ind], q2d=out["q2d"], q2d_dot=out["q2d_dot"], q2d_task=q2d_t,
-                  q2d_dot_task=q2d_dot_t, e_lam=e_lam, s=out["s"], z1_tilde=out["z1_tilde"],
-                  z2_tilde=out["z2_tilde"], rho=out["rho"], V3=out["V3"], tau_raw=out["tau"], tau=tau,
-                  x_ee=o.x_ee, force=o.force, sigma=o.sigma, sigma_dot=o.sigma_dot, compute_time_s=np.nan)
+        _record(rd, task, ind, o, out, e_lam, tau, np.nan)
         if k == steps:
             break
         cl.inputs[0][:] = xc
