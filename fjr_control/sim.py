@@ -278,7 +278,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     name = a.name or Path(a.config).stem
     out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"fjr-sim: --out {out}: cannot create the output folder: {e.strerror}", file=sys.stderr)
+        return 2
     modes = ("sampled", "continuous") if a.mode == "both" else (a.mode,)
     sums = []
     for mode in modes:
