@@ -15,7 +15,8 @@ import numpy as np
 
 from fjr_plant.constraint import Partition, make_constraint
 from fjr_plant.model import FlexibleJointRobot
-from fjr_plant.params import Param, ParameterError, Schema
+from fjr_plant.params import Param, ParameterError, Schema, joint_vector
+from fjr_plant.plant_config import check_dependent_joints
 
 from .law import SmoothSlidingModeLaw
 from .layout import LawLayout
@@ -29,16 +30,13 @@ SAFE_COMMAND_DOC = (
 )
 
 
-def _vec(name, default, desc, unit="", lo=None, hi=None, length="joint_names"):
-    return Param(name, "double[]", default, desc, min=lo, max=hi, length=length, unit=unit)
+_vec = joint_vector
 
 
 def _check(v: dict) -> None:
     n = len(v["joint_names"])
     dep = v["constraint.dependent_joints"]
-    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
-        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct indices "
-                             f"in [0, {n}) and fewer than the {n} joints")
+    check_dependent_joints(v)
     m = make_constraint(v["constraint.kind"]).m
     if len(dep) != m:
         raise ParameterError(f"parameter 'constraint.dependent_joints': needs {m} entries")

@@ -58,6 +58,7 @@ from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState, ControllerState
 from fjr_plant.params import Param, ParameterError, Schema
+from fjr_plant.plant_config import check_dependent_joints
 from fjr_plant.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
                                   exit_bad_start)
 
@@ -79,10 +80,7 @@ WARN_PERIOD_S = 1.0
 
 def _check_recorder(v: dict) -> None:
     n = len(v["joint_names"])
-    dep = v["constraint.dependent_joints"]
-    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
-        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct joint indices "
-                             f"in [0, {n}) and fewer than the {n} joints")
+    check_dependent_joints(v)
     if len(set(v["joint_names"]) | set(v["rotor_joint_names"])) != 2 * n:
         raise ParameterError("parameter 'rotor_joint_names': joint and rotor names must all be distinct")
 

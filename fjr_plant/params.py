@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 import yaml
 
-__all__ = ["Param", "Schema", "ParameterError", "load_yaml_section", "ROS_NODE_PARAMETERS"]
+__all__ = ["Param", "Schema", "ParameterError", "load_yaml_section", "ROS_NODE_PARAMETERS", "joint_vector"]
 
 # Parameters every rclpy node declares itself; a parameter file may set them for any node
 # (``use_sim_time: true``), but they belong to no schema.
@@ -156,6 +156,11 @@ class Schema:
         for p in self.params:
             rows.append(f"| `{p.name}` | {p.type} | `{p.default!r}` | {p.doc_range()} | {p.unit} | {p.description} |")
         return "\n".join(rows)
+
+
+def joint_vector(name, default, desc, unit="", lo=None, hi=None, length="joint_names") -> Param:
+    """A double[] parameter with one entry per joint (by default) and elementwise bounds."""
+    return Param(name, "double[]", default, desc, min=lo, max=hi, length=length, unit=unit)
 
 
 def flatten(d: dict, prefix: str = "") -> dict:

@@ -13,7 +13,7 @@ import numpy as np
 
 from .constraint import LineConstraint, Partition, make_constraint
 from .model import FlexibleJointRobot
-from .params import Param, ParameterError, Schema
+from .params import Param, ParameterError, Schema, joint_vector
 from .simulator import Simulator
 
 __all__ = ["PLANT_SCHEMA", "Plant", "build_plant", "SAFE_TORQUE_DOC"]
@@ -26,14 +26,21 @@ SAFE_TORQUE_DOC = (
 )
 
 
+def check_dependent_joints(v: dict) -> None:
+    """'constraint.dependent_joints' names distinct joints, fewer than all (every schema with a partition)."""
+    n = len(v["joint_names"])
+    dep = v["constraint.dependent_joints"]
+    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
+        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct joint "
+                             f"indices in [0, {n}) and fewer than the {n} joints")
+
+
 def _check_plant(v: dict) -> None:
     n = len(v["joint_names"])
     if len(set(v["joint_names"]) | set(v["rotor_joint_names"])) != 2 * n:
         raise ParameterError("parameter 'rotor_joint_names': joint and rotor names must all be distinct")
     dep = v["constraint.dependent_joints"]
-    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
-        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct joint "
-                             f"indices in [0, {n}) and fewer than the {n} joints")
+    check_dependent_joints(v)
     m = make_constraint(v["constraint.kind"]).m
     if len(dep) != m:
         raise ParameterError(f"parameter 'constraint.dependent_joints': a '{v['constraint.kind']}' "
@@ -46,8 +53,7 @@ def _check_plant(v: dict) -> None:
                              "(one per independent joint)")
 
 
-def _vec(name, default, desc, unit="", lo=None, hi=None, length="joint_names"):
-    return Param(name, "double[]", default, desc, min=lo, max=hi, length=length, unit=unit)
+_vec = joint_vector
 
 
 PLANT_SCHEMA = Schema("plant", [
