@@ -224,7 +224,6 @@ def build_controller(v: dict, *, compiled: bool | None = None) -> Controller:
     part = Partition(n, v["constraint.dependent_joints"])
     layout = LawLayout(n, robot.m)
     base = law_parameters(v, part)
-    k, m = n - robot.m, robot.m
     theta0 = layout.pack(**base)
     law = SmoothSlidingModeLaw(robot, part, theta0, nominal_parameters(v, robot), compiled=compiled)
     return Controller(v, robot, part, law, layout, base, np.asarray(v["torque_limit"], float),

@@ -126,12 +126,8 @@ import sys
 import time
 
 import numpy as np
-import rclpy
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -139,8 +135,7 @@ from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ControllerState
 from fjr_plant.params import ParameterError
-from fjr_plant.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
-                                  exit_bad_start)
+from fjr_plant.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
 
 from .controller_config import CONTROLLER_SCHEMA, SAFE_COMMAND_DOC, build_controller, check_force_orientation
 
@@ -532,52 +527,9 @@ class ControllerNode(Node):
                 f"{self._latency_max * 1e6:.1f} µs")
 
 
-def _fail(e: Exception) -> int:
-    """One line naming the problem, then exit 2 at once (ros_params.exit_bad_start)."""
-    return exit_bad_start("controller", e)
-
-
 def run(args: list[str] | None = None) -> int:
-    """Run the controller node until shut down; the process exit code."""
-    argv = sys.argv if args is None else args
-    try:
-        check_yaml_syntax(argv, "controller")
-        rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers
-    except ParameterError as e:
-        return _fail(e)
-    except _rclpy.RCLError as e:
-        return _fail(ParameterError(f"cannot parse the command line: {e}"))
-    node = None
-    stopped = None
-    executor = SingleThreadedExecutor()
-    try:
-        node = ControllerNode()
-        executor.add_node(node)
-        executor.spin_until_future_complete(node.done)
-        if node.failure is not None:
-            return _fail(node.failure)
-    except ParameterError as e:
-        return _fail(e)
-    except (KeyboardInterrupt, ExternalShutdownException) as e:
-        stopped = type(e).__name__
-    except Exception as e:
-        if rclpy.ok():
-            raise
-        # rclpy's signal handler shut the context down while the executor was using it:
-        # RCLError "the given context is not valid" instead of ExternalShutdownException.
-        stopped = f"{type(e).__name__} after shutdown"
-    else:
-        stopped = "signal"                     # rclpy's handler shut the context down
-    finally:
-        summary = node.summary() if node is not None else None
-        executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if summary is not None:
-        # The context is gone: log without the node (whose rosout publisher is invalid now).
-        rclpy.logging.get_logger("controller").info(f"shut down ({stopped}): {summary}")
-    return 0
+    """Run the controller node until shut down; the process exit code (ros_params.run_node)."""
+    return run_node("controller", sys.argv if args is None else args, ControllerNode)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -49,7 +49,7 @@ def load_config(path: str | Path, overrides: dict | None = None) -> tuple[dict, 
 
 
 def _meta(plant: Plant, ctrl: Controller, mode: str) -> dict:
-    pv, cv = plant.values, ctrl.values
+    pv = plant.values
     return {"mode": mode, "joint_names": pv["joint_names"], "rotor_joint_names": pv["rotor_joint_names"],
             "link_lengths": pv["link_lengths"], "joint_stiffness": pv["joint_stiffness"],
             "constraint.kind": pv["constraint.kind"],

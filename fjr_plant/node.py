@@ -96,13 +96,10 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -112,10 +109,8 @@ from std_msgs.msg import Float64MultiArray
 from fjr.msg import ConstraintState
 
 from .codegen import compile_function
-from .params import ParameterError
 from .plant_config import PLANT_SCHEMA, SAFE_TORQUE_DOC, build_plant
-from .ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters, exit_bad_start)
-from .ros_params import parameter_descriptor  # noqa: F401  (re-exported: it used to live here)
+from .ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
 from .simulator import build_outputs
 
 __doc__ += SAFE_TORQUE_DOC + "\n"
@@ -391,49 +386,9 @@ class PlantNode(Node):
         return s
 
 
-def _fail(e: Exception) -> int:
-    """One line naming the problem, then exit 2 at once (ros_params.exit_bad_start)."""
-    return exit_bad_start("plant", e)
-
-
 def run(args: list[str] | None = None) -> int:
-    """Run the plant node until done or shut down; the process exit code."""
-    argv = sys.argv if args is None else args
-    try:
-        check_yaml_syntax(argv, "plant")
-        rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers
-    except ParameterError as e:
-        return _fail(e)
-    except _rclpy.RCLError as e:
-        return _fail(ParameterError(f"cannot parse the command line: {e}"))
-    node = None
-    stopped = None
-    try:
-        node = PlantNode()
-        # the global SingleThreadedExecutor, as rclpy.spin, until duration_s is reached
-        rclpy.spin_until_future_complete(node, node.done)
-        if not node.done.done():
-            stopped = "context shut down"  # a signal can also end the spin without raising
-    except ParameterError as e:
-        return _fail(e)
-    except (KeyboardInterrupt, ExternalShutdownException) as e:
-        stopped = type(e).__name__
-    except Exception as e:
-        if rclpy.ok():
-            raise
-        # rclpy's SIGTERM handler shuts the context down from the signal handler; if that
-        # lands while the executor (or the constructor) is using it, rclpy raises RCLError
-        # ("the given context is not valid") instead of ExternalShutdownException.
-        stopped = f"{type(e).__name__} after shutdown"
-    finally:
-        summary = node.summary() if node is not None else None
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if stopped is not None and summary is not None:
-        # The context is gone: log without the node (whose rosout publisher is invalid now).
-        rclpy.logging.get_logger("plant").info(f"shut down ({stopped}): {summary}")
-    return 0
+    """Run the plant node until done or shut down; the process exit code (ros_params.run_node)."""
+    return run_node("plant", sys.argv if args is None else args, PlantNode)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -28,6 +28,7 @@ import os
 import sys
 
 import numpy as np
+import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
 from .params import Param, ParameterError, Schema
@@ -107,6 +108,64 @@ def exit_bad_start(node: str, e: Exception):
     print(f"fjr {msg}", file=sys.stderr, flush=True)
     sys.stdout.flush()
     os._exit(EXIT_BAD_PARAMETERS)
+
+
+def run_node(name: str, argv: list[str], make_node) -> int:
+    """Start a node and spin it until its ``done`` future completes or a signal stops it.
+
+    The start/stop handling shared by the plant and the controller (the recorder installs
+    its own signal handlers to drain its queues):
+
+    * a malformed parameter file or command line, a ``ParameterError`` from the node's
+      constructor, or one it reports later as ``node.failure`` (set before completing
+      ``done``) → one line naming the problem and exit 2 (``exit_bad_start``);
+    * SIGINT/SIGTERM → exit 0 with the node's ``summary()`` logged. rclpy's handler
+      shuts the context down from the signal handler: the spin then raises
+      KeyboardInterrupt or ExternalShutdownException, returns without ``done``, or —
+      when the shutdown lands while the executor builds its wait set — raises RCLError
+      ("the given context is not valid"), all of which are a clean stop;
+    * ``done`` completed by the node (e.g. the plant's ``duration_s``) → exit 0.
+    """
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    try:
+        check_yaml_syntax(argv, name)
+        rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers
+    except ParameterError as e:
+        return exit_bad_start(name, e)
+    except _rclpy.RCLError as e:
+        return exit_bad_start(name, ParameterError(f"cannot parse the command line: {e}"))
+    node = None
+    stopped = None
+    executor = SingleThreadedExecutor()
+    try:
+        node = make_node()
+        executor.add_node(node)
+        executor.spin_until_future_complete(node.done)
+        failure = getattr(node, "failure", None)
+        if failure is not None:
+            return exit_bad_start(name, failure)
+        if not node.done.done():
+            stopped = "signal"
+    except ParameterError as e:
+        return exit_bad_start(name, e)
+    except (KeyboardInterrupt, ExternalShutdownException) as e:
+        stopped = type(e).__name__
+    except Exception as e:
+        if rclpy.ok():
+            raise
+        stopped = f"{type(e).__name__} after shutdown"
+    finally:
+        summary = node.summary() if node is not None else None
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if stopped is not None and summary is not None:
+        # The context is gone: log without the node (whose rosout publisher is invalid now).
+        rclpy.logging.get_logger(name).info(f"shut down ({stopped}): {summary}")
+    return 0
 
 
 def first_line(text) -> str:
