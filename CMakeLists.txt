@@ -17,6 +17,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
 )
 
 # Python packages of the nodes, installed beside the generated `fjr` package.
+ament_python_install_package(fjr_common)
 ament_python_install_package(fjr_plant)
 ament_python_install_package(fjr_control)
 

@@ -29,7 +29,7 @@ BUILD_STAMP := $(ROOT)/install/.fjr-build.stamp
 
 # Everything colcon's build reads from the source tree. Folders are listed too, so that
 # adding or removing a file re-runs the build.
-SRC_DIRS  := msg scripts config fjr_plant fjr_control
+SRC_DIRS  := msg scripts config fjr_common fjr_plant fjr_control
 BUILD_SRC := package.xml CMakeLists.txt \
              $(shell find $(SRC_DIRS) -not -path '*/__pycache__*' -not -name '*.pyc' 2>/dev/null)
 

@@ -9,7 +9,7 @@ the law and the offline tools (fjr-sim, fjr-figures).
 
 from setuptools import setup
 
-ROS_MODULES = ["fjr_plant.node", "fjr_control.node", "fjr_control.recorder_node", "fjr_control.demo"]
+ROS_MODULES = ["fjr_plant.plant_node", "fjr_control.controller_node", "fjr_common.ros_params", "fjr_control.recorder_node", "fjr_control.demo"]
 
 setup(
     name="fjr",
@@ -17,8 +17,8 @@ setup(
     description="Smooth sliding-mode motion/force control of a constrained flexible-joint robot",
     license="Apache-2.0",
     python_requires=">=3.10",
-    packages=["fjr_plant", "fjr_control"],
-    exclude_package_data={"": ["node.py", "recorder_node.py", "demo.py"]},
+    packages=["fjr_common", "fjr_plant", "fjr_control"],
+    exclude_package_data={"": ["plant_node.py", "controller_node.py", "ros_params.py", "recorder_node.py", "demo.py"]},
     py_modules=[],
     install_requires=["numpy>=2.0", "scipy>=1.13", "casadi>=3.6", "pyyaml>=6.0"],
     extras_require={"viz": ["rerun-sdk>=0.41", "matplotlib>=3.8"]},

@@ -6,7 +6,7 @@
 # Keys: `/**/plant` matches a node named `plant` in any namespace (rcl's wildcard).
 # Nested mappings are the dotted parameter names (`constraint.kind`, ...), as declared in
 # fjr_plant/plant_config.py (PLANT_SCHEMA), which also gives units and ranges.
-# fjr_plant.params.load_yaml_section reads this same file for the offline tools.
+# fjr_common.params.load_yaml_section reads this same file for the offline tools.
 
 /**/plant:
   ros__parameters:
@@ -31,7 +31,7 @@
     substeps: 4                                           # ours: 4 RK4 sub-steps per period (drift at round-off, test_simulator.py)
     timing_mode: lockstep                                 # ours: repeatable runs, the plant waits for each command
 
-# The controller (fjr_control/node.py; CONTROLLER_SCHEMA in fjr_control/controller_config.py).
+# The controller (fjr_control/controller_node.py; CONTROLLER_SCHEMA in fjr_control/controller_config.py).
 # Joint-space gains are per joint in ordinary order [shoulder, elbow]; the paper writes
 # them in its (q1, q2) = (elbow, shoulder) order.
 /**/controller:

@@ -31,7 +31,7 @@
     substeps: 4                                           # ours: 4 RK4 sub-steps per period (drift at round-off, test_simulator.py)
     timing_mode: lockstep                                 # ours: repeatable runs, the plant waits for each command
 
-# The controller (fjr_control/node.py; CONTROLLER_SCHEMA in fjr_control/controller_config.py).
+# The controller (fjr_control/controller_node.py; CONTROLLER_SCHEMA in fjr_control/controller_config.py).
 # Joint-space gains are per joint in ordinary order [shoulder, elbow]; the paper writes
 # them in its (q1, q2) = (elbow, shoulder) order.
 /**/controller:

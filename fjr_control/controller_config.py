@@ -15,8 +15,8 @@ import numpy as np
 
 from fjr_plant.constraint import Partition, make_constraint
 from fjr_plant.model import FlexibleJointRobot
-from fjr_plant.params import Param, ParameterError, Schema, joint_vector
-from fjr_plant.plant_config import check_dependent_joints
+from fjr_common.params import Param, ParameterError, Schema, joint_vector
+from fjr_common.params import check_dependent_joints
 
 from .law import SmoothSlidingModeLaw
 from .layout import LawLayout

@@ -6,11 +6,11 @@
 Starts the installed executables (``<prefix of fjr>/lib/fjr/<exe>``, what ``ros2 run fjr
 <exe>`` starts) with ``--ros-args --params-file <config>``:
 
-* ``controller`` (fjr_control/node.py); in realtime mode with ``use_sim_time:=false``
+* ``controller`` (fjr_control/controller_node.py); in realtime mode with ``use_sim_time:=false``
   (no /clock then);
 * ``recorder`` (fjr_control/recorder_node.py) with ``sink:=save path:=<out>/<run>.rrd`` —
   optional: if it is missing or does not come up, the demo says so and goes on;
-* ``plant`` (fjr_plant/node.py) last, with ``duration_s``, ``timing_mode`` (the file's, or
+* ``plant`` (fjr_plant/plant_node.py) last, with ``duration_s``, ``timing_mode`` (the file's, or
   ``--mode``) and ``start_after_subscribers`` = controller + this monitor (+ recorder).
 
 This process runs a monitor node that subscribes to ``joint_states``, ``contact_wrench``,
@@ -309,7 +309,7 @@ def build_run_data(mon: Monitor, pv: dict, cv: dict, mode: str):
 
 # --------------------------------------------------------------------------- the demo
 def run_demo(config: Path, out: Path, mode: str | None, duration: float, record: bool = True) -> int:
-    from fjr_plant.params import ParameterError
+    from fjr_common.params import ParameterError
 
     from .rundata import summary
     from .sim import format_table, load_config

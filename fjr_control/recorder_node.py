@@ -57,9 +57,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState, ControllerState
-from fjr_plant.params import Param, ParameterError, Schema
-from fjr_plant.plant_config import check_dependent_joints
-from fjr_plant.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
+from fjr_common.params import Param, ParameterError, Schema
+from fjr_common.params import check_dependent_joints
+from fjr_common.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
                                   exit_bad_start)
 
 from .rerun_log import CONTROLLER_ARRAY_FIELDS, Geometry, RunLogger, make_blueprint, stamp_ns

@@ -29,7 +29,7 @@ import casadi as cs
 import numpy as np
 
 from fjr_plant.codegen import compile_function
-from fjr_plant.params import ParameterError, load_yaml_section
+from fjr_common.params import ParameterError, load_yaml_section
 from fjr_plant.plant_config import PLANT_SCHEMA, Plant, build_plant
 from fjr_plant.simulator import build_ode, build_outputs, build_projection
 

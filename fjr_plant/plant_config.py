@@ -13,7 +13,7 @@ import numpy as np
 
 from .constraint import LineConstraint, Partition, make_constraint
 from .model import FlexibleJointRobot
-from .params import Param, ParameterError, Schema, joint_vector
+from fjr_common.params import Param, ParameterError, Schema, check_dependent_joints, joint_vector
 from .simulator import Simulator
 
 __all__ = ["PLANT_SCHEMA", "Plant", "build_plant", "SAFE_TORQUE_DOC"]
@@ -24,15 +24,6 @@ SAFE_TORQUE_DOC = (
     "cancels the spring on the rotor and brakes it (J_m q̈_m = −b q̇_m), as a motor brake "
     "would; 'zero' = no torque (the arm goes limp)."
 )
-
-
-def check_dependent_joints(v: dict) -> None:
-    """'constraint.dependent_joints' names distinct joints, fewer than all (every schema with a partition)."""
-    n = len(v["joint_names"])
-    dep = v["constraint.dependent_joints"]
-    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
-        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct joint "
-                             f"indices in [0, {n}) and fewer than the {n} joints")
 
 
 def _check_plant(v: dict) -> None:

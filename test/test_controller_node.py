@@ -1,4 +1,4 @@
-"""The controller node (fjr_control/node.py) as a real process, observed through its topics.
+"""The controller node (fjr_control/controller_node.py) as a real process, observed through its topics.
 
 The controller (and, where used, the plant) runs from the colcon install
 (``install/fjr/lib/fjr/controller``, what ``ros2 run fjr controller`` starts) on the
@@ -31,7 +31,7 @@ import pytest
 from fjr_control.controller_config import CONTROLLER_SCHEMA
 from fjr_control.sim import load_config, run_sampled
 from fjr_plant.constraint import LineConstraint
-from fjr_plant.params import load_yaml_section
+from fjr_common.params import load_yaml_section
 from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 
 from conftest import CONFIG, NodeProcess

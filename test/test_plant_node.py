@@ -1,4 +1,4 @@
-"""The plant node (fjr_plant/node.py) as a real process, observed through its topics.
+"""The plant node (fjr_plant/plant_node.py) as a real process, observed through its topics.
 
 The plant runs from the colcon install (``install/fjr/lib/fjr/plant``, what
 ``ros2 run fjr plant`` starts) on the module's own ROS_DOMAIN_ID; a probe node in the
@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from fjr_plant.params import load_yaml_section
+from fjr_common.params import load_yaml_section
 from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 
 from fjr.msg import ConstraintState

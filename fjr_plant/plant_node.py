@@ -110,7 +110,7 @@ from fjr.msg import ConstraintState
 
 from .codegen import compile_function
 from .plant_config import PLANT_SCHEMA, SAFE_TORQUE_DOC, build_plant
-from .ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
+from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
 from .simulator import build_outputs
 
 __doc__ += SAFE_TORQUE_DOC + "\n"
@@ -235,7 +235,7 @@ class PlantNode(Node):
         so the node accepts exactly what the offline tools accept (an integer for a double
         too) and a bad value is reported in the schema's words.
         """
-        return declare_schema_parameters(self, PLANT_SCHEMA)   # fjr_plant/ros_params.py
+        return declare_schema_parameters(self, PLANT_SCHEMA)   # fjr_common/ros_params.py
 
     # -- commands ------------------------------------------------------------------------
     def _accept(self, data) -> bool:

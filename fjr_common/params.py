@@ -18,7 +18,8 @@ from typing import Any, Callable
 
 import yaml
 
-__all__ = ["Param", "Schema", "ParameterError", "load_yaml_section", "ROS_NODE_PARAMETERS", "joint_vector"]
+__all__ = ["Param", "Schema", "ParameterError", "load_yaml_section", "ROS_NODE_PARAMETERS", "joint_vector",
+           "check_dependent_joints"]
 
 # Parameters every rclpy node declares itself; a parameter file may set them for any node
 # (``use_sim_time: true``), but they belong to no schema.
@@ -207,3 +208,12 @@ def load_yaml_section(path: str | Path, node: str) -> dict:
             raise ParameterError(f"{path}: section '{key}': 'ros__parameters' must be a mapping")
         merged.update({k: v for k, v in flatten(params).items() if k not in ROS_NODE_PARAMETERS})
     return merged
+
+
+def check_dependent_joints(v: dict) -> None:
+    """'constraint.dependent_joints' names distinct joints, fewer than all (every schema with a partition)."""
+    n = len(v["joint_names"])
+    dep = v["constraint.dependent_joints"]
+    if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
+        raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct joint "
+                             f"indices in [0, {n}) and fewer than the {n} joints")

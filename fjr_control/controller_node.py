@@ -134,8 +134,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ControllerState
-from fjr_plant.params import ParameterError
-from fjr_plant.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
+from fjr_common.params import ParameterError
+from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
 
 from .controller_config import CONTROLLER_SCHEMA, SAFE_COMMAND_DOC, build_controller, check_force_orientation
 

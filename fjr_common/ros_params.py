@@ -1,7 +1,7 @@
-"""A :class:`fjr_plant.params.Schema` on a ROS 2 node: declare, detect unknown, validate.
+"""A :class:`fjr_common.params.Schema` on a ROS 2 node: declare, detect unknown, validate.
 
-Shared by the plant node (fjr_plant/node.py) and the controller node
-(fjr_control/node.py), so both accept exactly what the offline tools accept and report
+Shared by the plant node (fjr_plant/plant_node.py) and the controller node
+(fjr_control/controller_node.py), so both accept exactly what the offline tools accept and report
 a bad parameter file in the same words:
 
 * :func:`declare_schema_parameters` — every schema parameter declared with a
@@ -174,7 +174,7 @@ def first_line(text) -> str:
 
 def check_yaml_syntax(argv: list[str], where: str) -> None:
     """Report a YAML syntax error in a --params-file before rcl does (with its position)."""
-    import yaml  # pyyaml: already a dependency of fjr_plant.params
+    import yaml  # pyyaml: already a dependency of fjr_common.params
 
     for flag, path in zip(argv, argv[1:]):
         if flag != "--params-file":
