@@ -39,7 +39,8 @@ import numpy as np  # noqa: E402
 
 from bench.common import fmt_ns, now_ns, summarize, time_calls, write_results  # noqa: E402
 from fjr_control import sim  # noqa: E402
-from fjr_control.controller_config import CONTROLLER_SCHEMA, build_controller, check_force_orientation  # noqa: E402
+from fjr_control.controller import build_controller, check_force_orientation
+from fjr_control.controller_config import CONTROLLER_SCHEMA  # noqa: E402
 from fjr_plant.plant_config import PLANT_SCHEMA, build_plant  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent

@@ -19,7 +19,7 @@ from typing import Any, Callable
 import yaml
 
 __all__ = ["Param", "Schema", "ParameterError", "load_yaml_section", "ROS_NODE_PARAMETERS", "joint_vector",
-           "check_dependent_joints"]
+           "check_dependent_joints", "loop_parameters"]
 
 # Parameters every rclpy node declares itself; a parameter file may set them for any node
 # (``use_sim_time: true``), but they belong to no schema.
@@ -217,3 +217,20 @@ def check_dependent_joints(v: dict) -> None:
     if not 0 < len(dep) < n or len(set(dep)) != len(dep) or not all(0 <= i < n for i in dep):
         raise ParameterError(f"parameter 'constraint.dependent_joints': {dep} must be distinct joint "
                              f"indices in [0, {n}) and fewer than the {n} joints")
+
+
+def loop_parameters() -> list[Param]:
+    """The parameters of what drives a node's control loop (fjr_common/rt_loop.py), the same
+    for the plant and the controller."""
+    return [
+        Param("loop", "string", "waitset", "What drives the loop: 'waitset' (one rcl wait set on the "
+              "hot-path subscriptions, no executor in the hot path) or 'executor' (rclpy's "
+              "SingleThreadedExecutor; the fallback).", choices=("waitset", "executor")),
+        Param("realtime_priority", "int", 0, "SCHED_FIFO priority of every thread of the process after "
+              "start-up (1–99; 0 = normal scheduling). Needs root or CAP_SYS_NICE: if it cannot be set, "
+              "start-up stops naming this parameter.", min=0, max=99),
+        Param("cpu", "int", -1, "Pin every thread of the process to this CPU after start-up (-1 = any).",
+              min=-1, max=1023),
+        Param("stats_path", "string", "", "If set: a JSON file with the loop's counts and timing, "
+              "written at exit."),
+    ]

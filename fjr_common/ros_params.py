@@ -111,7 +111,7 @@ def exit_bad_start(node: str, e: Exception):
 
 
 def run_node(name: str, argv: list[str], make_node) -> int:
-    """Start a node and spin it until its ``done`` future completes or a signal stops it.
+    """Start a node and run its loop (``node.spin()``) until ``done`` completes or a signal stops it.
 
     The start/stop handling shared by the plant and the controller (the recorder installs
     its own signal handlers to drain its queues):
@@ -119,15 +119,20 @@ def run_node(name: str, argv: list[str], make_node) -> int:
     * a malformed parameter file or command line, a ``ParameterError`` from the node's
       constructor, or one it reports later as ``node.failure`` (set before completing
       ``done``) → one line naming the problem and exit 2 (``exit_bad_start``);
-    * SIGINT/SIGTERM → exit 0 with the node's ``summary()`` logged. rclpy's handler
-      shuts the context down from the signal handler: the spin then raises
-      KeyboardInterrupt or ExternalShutdownException, returns without ``done``, or —
-      when the shutdown lands while the executor builds its wait set — raises RCLError
-      ("the given context is not valid"), all of which are a clean stop;
+    * after start-up: the node's ``realtime_priority``/``cpu`` applied to every thread
+      (fjr_common.rt_loop.apply_realtime; a failure is a bad start naming the parameter),
+      then ``gc.freeze()``;
+    * SIGINT/SIGTERM → exit 0 with the node's ``summary()`` logged (and ``stats_path``
+      written). rclpy's handler shuts the context down: the loop then raises
+      KeyboardInterrupt or ExternalShutdownException, returns with the context invalid,
+      or — when the shutdown lands inside a wait — raises RCLError ("the given context is
+      not valid"), all of which are a clean stop;
     * ``done`` completed by the node (e.g. the plant's ``duration_s``) → exit 0.
     """
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    from .rt_loop import apply_realtime, freeze_gc
 
     try:
         check_yaml_syntax(argv, name)
@@ -138,11 +143,18 @@ def run_node(name: str, argv: list[str], make_node) -> int:
         return exit_bad_start(name, ParameterError(f"cannot parse the command line: {e}"))
     node = None
     stopped = None
-    executor = SingleThreadedExecutor()
     try:
         node = make_node()
-        executor.add_node(node)
-        executor.spin_until_future_complete(node.done)
+        v = node.values
+        try:
+            how = apply_realtime(v["realtime_priority"], [v["cpu"]] if v["cpu"] >= 0 else [])
+        except OSError as e:
+            which = "realtime_priority" if v["realtime_priority"] else "cpu"
+            raise ParameterError(f"{name}: parameter '{which}': cannot set it ({e.strerror or e}); "
+                                 "real-time scheduling needs root or CAP_SYS_NICE") from None
+        freeze_gc()
+        node.get_logger().info(f"loop '{v['loop']}', {how}, gc frozen after start-up")
+        node.spin()
         failure = getattr(node, "failure", None)
         if failure is not None:
             return exit_bad_start(name, failure)
@@ -158,8 +170,12 @@ def run_node(name: str, argv: list[str], make_node) -> int:
         stopped = f"{type(e).__name__} after shutdown"
     finally:
         summary = node.summary() if node is not None else None
-        executor.shutdown(timeout_sec=1.0)
         if node is not None:
+            try:
+                node.write_stats()
+            except OSError as e:
+                print(f"fjr {name}: cannot write stats_path: {e}", file=sys.stderr)
+            node.loop.shutdown()
             node.destroy_node()
         rclpy.try_shutdown()
     if stopped is not None and summary is not None:

@@ -1,7 +1,8 @@
-"""The controller's parameter schema, and the factory that builds the law from it.
+"""The controller's parameter schema (CONTROLLER_SCHEMA): every parameter once, with its checks.
 
 Joint-space gains are given per joint in **ordinary** order (matching
-``joint_names``) and mapped here to the paper's (dependent, independent) order.
+``joint_names``) and mapped to the paper's (dependent, independent) order by
+``fjr_control.controller.law_parameters``.
 The paper's ``β1 = diag(30, 35)`` is in its order (q1 = elbow, q2 = shoulder), so it
 is ``beta1: [35.0, 30.0]`` for joints [shoulder, elbow].
 """
@@ -9,19 +10,11 @@ is ``beta1: [35.0, 30.0]`` for joints [shoulder, elbow].
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
-import numpy as np
+from fjr_plant.constraint import make_constraint
+from fjr_common.params import Param, ParameterError, Schema, check_dependent_joints, joint_vector, loop_parameters
 
-from fjr_plant.constraint import Partition, make_constraint
-from fjr_plant.model import FlexibleJointRobot
-from fjr_common.params import Param, ParameterError, Schema, joint_vector
-from fjr_common.params import check_dependent_joints
-
-from .law import SmoothSlidingModeLaw
-from .layout import LawLayout
-
-__all__ = ["CONTROLLER_SCHEMA", "Controller", "build_controller", "SAFE_COMMAND_DOC"]
+__all__ = ["CONTROLLER_SCHEMA", "SAFE_COMMAND_DOC"]
 
 SAFE_COMMAND_DOC = (
     "Safe command (published when the state is refused, stale, or before the first valid "
@@ -127,128 +120,7 @@ CONTROLLER_SCHEMA = Schema("controller", [
     Param("joint_states_topic", "string", "joint_states", "Input: sensor_msgs/JointState."),
     Param("wrench_topic", "string", "contact_wrench", "Input: geometry_msgs/WrenchStamped (surface on EE)."),
     Param("command_topic", "string", "effort_controller/commands", "Output: std_msgs/Float64MultiArray."),
+    *loop_parameters(),
     Param("wrench_max_age_s", "double", 0.05, "A state is answered with the latest wrench no older than "
           "this (stamp difference); else it is refused as missing force.", min=0.0, max=10.0, unit="s"),
 ], checks=[_check])
-
-
-@dataclass
-class Controller:
-    values: dict
-    robot: FlexibleJointRobot
-    partition: Partition
-    law: SmoothSlidingModeLaw
-    layout: LawLayout
-    theta_base: dict          # θ fields except the start-dependent ones
-    torque_limit: np.ndarray
-    torque_rate_limit: np.ndarray
-
-    def start(self, X0: np.ndarray, t0: float = 0.0) -> None:
-        """Fix the start blend from the first measured state X0 (between steps only).
-
-        Sets q2_0, q̇2_0, λ_0 (reference blend), then z̃1(0) and z̃2(0) (error blend,
-        reference.py): two evaluations of the law at X0, each with the previous
-        offsets in place. No-op effect when blend_time_s = 0 (b ≡ 0).
-        """
-        n, m = self.robot.n, self.robot.m
-        k = n - m
-        perm = self.partition.perm
-        q, q2dot = X0[:n], X0[n:n + k]
-        lam = X0[3 * n + k:3 * n + k + m]
-        th = dict(self.theta_base, q2_0=q[self.partition.independent], q2dot_0=q2dot, lam_0=lam,
-                  z1_off=np.zeros(n), z2_off=np.zeros(n))
-        self.law.set_parameters(self.layout.pack(**th), self.law.p0)
-        out = self.law.compute_X(X0, t0)
-        th["z1_off"] = out["z1_tilde"][perm].copy()     # law outputs are in ordinary order
-        self.law.set_parameters(self.layout.pack(**th), self.law.p0)
-        out = self.law.compute_X(X0, t0)
-        th["z2_off"] = out["z2_tilde"][perm].copy()
-        self.law.set_parameters(self.layout.pack(**th), self.law.p0)
-
-    def limit(self, tau_raw: np.ndarray, tau_prev: np.ndarray | None, dt: float, out: np.ndarray) -> np.ndarray:
-        """Saturate, then rate-limit against the previous command (in place into ``out``).
-
-        Allocation-free: the rate bound r·dt is clipped elementwise; joints with the
-        rate limit off (r = 0) carry an infinite bound.
-        """
-        np.minimum(tau_raw, self.torque_limit, out=out)
-        np.maximum(out, self._neg_limit, out=out)
-        if tau_prev is not None and dt > 0 and self._rate_on:
-            np.multiply(self._rate, dt, out=self._step)
-            np.subtract(tau_prev, self._step, out=self._lo)
-            np.add(tau_prev, self._step, out=self._hi)
-            np.minimum(out, self._hi, out=out)
-            np.maximum(out, self._lo, out=out)
-        return out
-
-    def __post_init__(self):
-        r = np.asarray(self.torque_rate_limit, float)
-        self._rate_on = bool(np.any(r > 0))
-        self._neg_limit = -np.asarray(self.torque_limit, float)
-        self._rate = np.where(r > 0, r, np.inf)
-        self._step = np.zeros_like(r)
-        self._lo = np.zeros_like(r)
-        self._hi = np.zeros_like(r)
-
-    def safe_command(self, q, qm, qmd) -> np.ndarray:
-        K = np.asarray(self.values["joint_stiffness"])
-        return K * (qm - q) - self.values["brake_damping"] * qmd
-
-
-def law_parameters(v: dict, part: Partition) -> dict:
-    perm = part.perm
-    P = lambda name: np.asarray(v[name], float)[perm]  # noqa: E731  ordinary → paper order
-    return dict(
-        psi=P("psi"), beta1=P("beta1"), beta2=P("beta2"), Lambda=v["Lambda"],
-        Lambda_lambda=v["Lambda_lambda"], alpha=v["alpha"],
-        eta1=v["eta1"], eta2=P("eta2"), eta3=P("eta3"), eta4=P("eta4"),
-        dphi_bar=v["dphi_bar"], dN_bar=P("dN_bar"), dw_bar=P("dw_bar"),
-        u=v["u"], v_rho=v["v_rho"], rho_max=v["rho_max"],
-        q2d_offset=v["reference.q2d.offset"], q2d_amp=v["reference.q2d.amplitude"],
-        q2d_omega=v["reference.q2d.omega"], q2d_phase=v["reference.q2d.phase"],
-        lamd_offset=v["reference.lambda_d.offset"], lamd_amp=v["reference.lambda_d.amplitude"],
-        lamd_omega=v["reference.lambda_d.omega"], lamd_phase=v["reference.lambda_d.phase"],
-        blend_T=v["start.blend_time_s"], delta_weighted=1.0 if v["delta_weighted"] else 0.0,
-        nominal_reference=1.0 if v["nominal_acceleration"] == "reference" else 0.0,
-    )
-
-
-def nominal_parameters(v: dict, robot: FlexibleJointRobot) -> np.ndarray:
-    return robot.layout.pack(v["link_lengths"], v["gravity"], v["link_mass_estimates"], v["joint_stiffness"],
-                             v["rotor_inertia"], [v["constraint.normal_angle"], v["constraint.offset"]])
-
-
-def build_controller(v: dict, *, compiled: bool | None = None) -> Controller:
-    n = len(v["joint_names"])
-    robot = FlexibleJointRobot(n, make_constraint(v["constraint.kind"]))
-    part = Partition(n, v["constraint.dependent_joints"])
-    layout = LawLayout(n, robot.m)
-    base = law_parameters(v, part)
-    theta0 = layout.pack(**base)
-    law = SmoothSlidingModeLaw(robot, part, theta0, nominal_parameters(v, robot), compiled=compiled)
-    return Controller(v, robot, part, law, layout, base, np.asarray(v["torque_limit"], float),
-                      np.asarray(v["torque_rate_limit"], float))
-
-
-def check_force_orientation(ctrl: Controller, q: np.ndarray) -> float:
-    """Return A1 Λ_λ at q; with 'auto', flip Λ_λ so that it is negative (step1.py).
-
-    Raises ParameterError naming 'Lambda_lambda' when 'as_given' and A1 Λ_λ > 0.
-    """
-    import casadi as cs  # local: only at start-up
-    r, part = ctrl.robot, ctrl.partition
-    A = np.array(cs.evalf(r.A(cs.DM(q), cs.DM(ctrl.law.p0)))).reshape(r.m, r.n)
-    A1 = A[:, part.dependent]
-    LL = np.asarray(ctrl.theta_base["Lambda_lambda"], float)
-    prod = float(np.linalg.det(A1)) * float(np.prod(LL)) if r.m == 1 else float(np.linalg.det(A1 @ np.diag(LL)))
-    if prod > 0:
-        if ctrl.values["force_filter_orientation"] == "auto":
-            ctrl.theta_base["Lambda_lambda"] = -LL
-            ctrl.law.set_parameters(ctrl.layout.pack(**ctrl.theta_base), ctrl.law.p0)
-            return -prod
-        raise ParameterError(
-            f"parameter 'Lambda_lambda': A1·Λ_λ = {prod:.3g} > 0 at the initial state q = {np.round(q, 4)}: "
-            "the force filter would pull away from the surface and the z̃1 loop diverges (fjr_control/step1.py). "
-            "Flip the sign of Lambda_lambda, use the other branch of the constraint, or set "
-            "force_filter_orientation: auto")
-    return prod

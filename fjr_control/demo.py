@@ -246,7 +246,7 @@ def build_run_data(mon: Monitor, pv: dict, cv: dict, mode: str):
     """RunData from the monitor's messages; (run data, notes dict)."""
     from fjr_plant.plant_config import build_plant
 
-    from .controller_config import build_controller
+    from .controller import build_controller
     from .rundata import RunData
     from .sim import _meta, _Task
 

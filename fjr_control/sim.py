@@ -33,7 +33,8 @@ from fjr_common.params import ParameterError, load_yaml_section
 from fjr_plant.plant_config import PLANT_SCHEMA, Plant, build_plant
 from fjr_plant.simulator import build_ode, build_outputs, build_projection
 
-from .controller_config import CONTROLLER_SCHEMA, Controller, build_controller, check_force_orientation
+from .controller import Controller, SampledController, build_controller, check_force_orientation
+from .controller_config import CONTROLLER_SCHEMA
 from .law import OUTPUT_NAMES
 from .rundata import RunData, summary
 
@@ -91,41 +92,51 @@ def _prepare(pv: dict, cv: dict, compiled=None) -> tuple[Plant, Controller]:
 
 
 def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_periods: int = 0,
-                answer_every: int = 1) -> tuple[RunData, dict]:
-    """Sampled closed loop. ``delay_periods`` = d applies the command computed at sample k
-    over period k + d (a realtime plant applies the answer to state k one tick late:
-    d = 1); ``answer_every`` = a answers only every a-th state (the others hold the last
-    command), as an overloaded realtime controller does. Defaults: the lockstep loop."""
+                answer_every: int = 1, angle_noise: float = 0.0, force_noise: float = 0.0,
+                seed: int = 0) -> tuple[RunData, dict]:
+    """Sampled closed loop: per state, exactly what the controller node does
+    (:class:`fjr_control.controller.SampledController`, stamps ``round(t·1e9)`` ns).
+
+    ``delay_periods`` = d applies the command computed at sample k over period k + d (a
+    realtime plant applies the answer to state k one tick late: d = 1); ``answer_every``
+    = a answers only every a-th state (the others hold the last command), as an
+    overloaded realtime controller does. ``angle_noise`` (rad) and ``force_noise`` (N)
+    add white Gaussian noise of that standard deviation to what the controller measures
+    — the link and rotor angles q, q_m, and the contact force λ — seeded by ``seed``
+    (numpy's default generator), the plant itself unaffected. Defaults: the lockstep loop.
+    """
     plant, ctrl = _prepare(pv, cv, compiled)
-    sim, law = plant.sim, ctrl.law
+    sim = plant.sim
+    sc = SampledController(ctrl)
     n, m = plant.n, plant.robot.m
     ind = plant.partition.independent
     dt = sim.dt
     steps = int(round(duration / dt))
     rd = RunData(n, m, steps + 1, _meta(plant, ctrl, "sampled"))
     task = _Task(cv)
-    o = sim.outputs()
-    e_lam = np.zeros(m)
-    ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam]), o.t)
-    tau = np.zeros(n)
-    tau_prev = None
+    rng = np.random.default_rng(seed) if (angle_noise or force_noise) else None
     queue: collections.deque = collections.deque()
     held = plant.safe_torque()  # what a plant applies before its first command
     t_wall = time.perf_counter()
     for k in range(steps + 1):
         o = sim.outputs()
-        t = o.t
+        sc.q[:] = o.q
+        sc.q2dot[:] = o.qd[ind]
+        sc.qm[:] = o.qm
+        sc.qmd[:] = o.qmd
+        sc.lam[:] = o.lam
+        if rng is not None:
+            sc.q += rng.normal(0.0, angle_noise, n)
+            sc.qm += rng.normal(0.0, angle_noise, n)
+            sc.lam += rng.normal(0.0, force_noise, m)
         c0 = time.perf_counter_ns()
-        out = law.compute(o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam, t)
-        ctrl.limit(out["tau"], tau_prev, dt, tau)
+        tau = sc.answer(round(o.t * 1e9))
         c1 = time.perf_counter_ns()
-        if not np.all(np.isfinite(tau)):
-            raise FloatingPointError(f"non-finite torque at t = {t:.4f} s")
-        _record(rd, task, ind, o, out, e_lam, tau, (c1 - c0) * 1e-9)
+        if tau is None:
+            raise FloatingPointError(f"non-finite torque at t = {o.t:.4f} s ({sc.reason})")
+        _record(rd, task, ind, o, sc.out, sc.e_lam, tau, (c1 - c0) * 1e-9)
         if k == steps:
             break
-        e_lam = law.advance_filter(e_lam, out["lam_tilde"], dt)
-        tau_prev = tau.copy()
         if delay_periods or answer_every > 1:
             queue.append(tau.copy() if k % answer_every == 0 else None)
             if len(queue) > delay_periods:

@@ -13,7 +13,7 @@ import numpy as np
 
 from .constraint import LineConstraint, Partition, make_constraint
 from .model import FlexibleJointRobot
-from fjr_common.params import Param, ParameterError, Schema, check_dependent_joints, joint_vector
+from fjr_common.params import Param, ParameterError, Schema, check_dependent_joints, joint_vector, loop_parameters
 from .simulator import Simulator
 
 __all__ = ["PLANT_SCHEMA", "Plant", "build_plant", "SAFE_TORQUE_DOC"]
@@ -89,14 +89,25 @@ PLANT_SCHEMA = Schema("plant", [
           min=1.0, max=10000.0, unit="Hz"),
     Param("substeps", "int", 4, "RK4 sub-steps per period.", min=1, max=10000),
     Param("timing_mode", "string", "realtime",
-          "'realtime': wall-clock timer, latest command applied. 'lockstep': publish /clock, advance "
-          "one period per answered state (bit-for-bit repeatable).", choices=("realtime", "lockstep")),
+          "'realtime': sim time follows the wall clock (absolute deadlines t0 + k/rate_hz; a late tick "
+          "integrates the elapsed periods and publishes one state), the latest valid command held. "
+          "'lockstep': publish /clock, advance one period per answered state (bit-for-bit repeatable).",
+          choices=("realtime", "lockstep")),
     Param("lockstep_timeout_s", "double", 0.5,
           "Lockstep: wall time to wait for the answer to a state before advancing on the safe torque.",
           min=1e-3, max=60.0, unit="s"),
     Param("start_after_subscribers", "int", 1,
-          "Lockstep: wait until joint_states has this many subscribers before publishing the first state.",
-          min=0, max=100),
+          "Wait until joint_states has this many subscribers (the controller, a recorder) before "
+          "publishing state 0 (both timing modes).", min=0, max=100),
+    Param("start_after_observers", "int", 0,
+          "Also wait until constraint_state has this many subscribers (a recorder: set 1 so that the "
+          "recording holds the run from state 0).", min=0, max=100),
+    Param("command_timeout_periods", "int", 3,
+          "Realtime: after this many periods without a valid command the safe torque is applied (counted "
+          "in constraint_state.command_timeouts) until the next valid command; 0 = hold the last command "
+          "forever. 3: the loop answers within one period, and the tuned law tolerates two periods of "
+          "command delay (bench/bench_delay.py), so a third missed period means the controller is gone.",
+          min=0, max=1_000_000),
     Param("duration_s", "double", 0.0, "Stop (exit 0) after this much simulated time; 0 = run forever.",
           min=0.0, max=1e7, unit="s"),
     Param("safe_torque", "string", "brake", SAFE_TORQUE_DOC, choices=("brake", "zero")),
@@ -104,6 +115,7 @@ PLANT_SCHEMA = Schema("plant", [
     Param("frame_id", "string", "base", "Frame of the contact wrench and the joint states' header."),
     Param("max_abs_torque", "double", 1e6,
           "Commands with any |τ_i| above this are refused as implausible (not clipped).", min=0.0, unit="N·m"),
+    *loop_parameters(),
 ], checks=[_check_plant])
 
 

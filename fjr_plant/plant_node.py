@@ -1,104 +1,29 @@
 """The plant node: the simulated constrained flexible-joint robot on ROS 2 topics.
 
-    ros2 run fjr plant --ros-args --params-file config/paper.yaml
+    ros2 run fjr plant --ros-args --params-file config/tuned.yaml
 
-A thin binding of :class:`fjr_plant.plant_config.Plant` (model + simulator) to ROS 2:
-it declares the parameters of ``PLANT_SCHEMA``, turns messages into arrays and back,
-and keeps time. All physics is in ``fjr_plant.model`` and ``fjr_plant.simulator``.
-
-Topics
-------
-All names are relative, so namespaces (``-r __ns:=/robot1``) and remapping
-(``-r joint_states:=js``) apply; ``/clock`` is absolute, as ROS convention has it.
-Publishers and the subscription are reliable with depth ``PUBLISHER_DEPTH`` /
-``COMMAND_DEPTH``. One message of each published topic per simulated state, all
-with the same stamp.
-
-``joint_states`` (sensor_msgs/JointState)
-    ``name`` = joint_names then rotor_joint_names; ``position`` = (q, q_m) in rad;
-    ``velocity`` = (q̇, q̇_m) in rad/s; ``effort`` (N·m): for a link joint the elastic
-    torque K (q_m − q) transmitted through that joint, for a rotor joint the motor
-    torque τ applied over the step that ended at this state (the command or the safe
-    torque; the disturbance τ_d is not included). State 0 ends no step: its rotor
-    effort is the safe torque at the initial state, the torque the plant would apply.
-``contact_wrench`` (geometry_msgs/WrenchStamped)
-    ``force`` = the force the surface exerts on the end effector, base frame, in N
-    (z = 0: the arm is planar); ``torque`` = 0.
-``constraint_state`` (fjr/ConstraintState)
-    ``multipliers`` λ, ``residual`` σ(q), ``velocity_residual`` A(q) q̇,
-    ``applied_torque`` (= the rotor effort above), ``refused_commands``,
-    ``command_timeouts``, ``safe_torque_active`` (the applied torque was the safe torque).
-``/clock`` (rosgraph_msgs/Clock), lockstep only: the stamp of each state.
-
-Subscribed: ``effort_controller/commands`` (std_msgs/Float64MultiArray): the n rotor
-torques τ in N·m, in rotor order (ros2_control's forward-command convention). A
-command is **refused** — counted in ``refused_commands``, logged at WARN at most once
-per second with the reason, and not applied — if its length is not n, an entry is NaN
-or infinite, or an entry exceeds ``max_abs_torque`` in magnitude. After a refusal the
-plant applies the safe torque until the next valid command. A torque is checked for
-finiteness once more just before each step; should one ever be non-finite, the safe
-torque (or zero) is applied instead and it is counted (logged at ERROR and in the
-summary).
-
-Sign of λ
----------
-As in ``fjr_plant.constraint``: σ ≥ 0 on the robot's side of the surface, and the force
-of the surface on the end effector is F = (∂σ/∂x)^T λ, so **λ > 0 means the end
-effector presses on the surface** with force λ (N for a unit-normal line). For the
-paper's wall x = 1 (σ = 1 − x), pressing with λ = 5 N gives F = (−5, 0) N: the wall
-pushes back along −x.
-
-Time and the two timing modes
------------------------------
-Sim time t starts at 0 and is t = k·dt after k steps (dt = 1/rate_hz, no accumulated
-round-off); every stamp is ``builtin_interfaces/Time`` of t (rounded to the ns), the
-same for all messages of a state.
-
-``timing_mode: realtime``
-    State 0 is published at start-up; then a wall-clock (steady) timer at rate_hz
-    steps the simulator one period with the latest valid command held (zero-order
-    hold) and publishes the new state. The stamps are *sim time* (k·dt), not wall
-    time: they drift from the wall clock by however late the timer runs. Commands
-    are applied at the next tick, whatever state they were computed from.
-``timing_mode: lockstep``
-    Bit-for-bit repeatable. The plant publishes ``/clock`` with each state. It waits
-    (without publishing) until ``joint_states`` has ``start_after_subscribers``
-    subscribers, then publishes state 0. Thereafter the first command received after
-    the plant published state k answers state k: the plant advances exactly one period
-    with it and publishes state k+1 at once, from within the subscription callback
-    (a refused answer advances on the safe torque). A command that arrives while no
-    state awaits an answer (before state 0) is ignored (counted, in the summary). If
-    no answer arrives within ``lockstep_timeout_s`` of wall time: before the first
-    answer ever, state 0 is re-published unchanged (same stamp, nothing counted);
-    afterwards a ``command_timeout`` is counted and the plant advances one period on
-    the safe torque. Float64MultiArray carries no stamp, so after a timeout a late
-    answer to state k is taken for the answer to state k+1.
-
-With ``duration_s`` > 0 the plant stops after ceil(duration_s·rate_hz) steps (t ≥
-duration_s): it publishes the last state, logs a summary (steps, refused, timeouts,
-max |σ|, max |A q̇|) and exits 0. It also exits 0 on SIGINT or SIGTERM (rclpy's own
-handlers shut the context down). A bad parameter file or parameter (malformed YAML,
-unknown name, wrong type, out of range, wrong length, an initial state that cannot be
-put on the constraint) prints one line ``fjr plant: ...`` to stderr and exits 2.
-
-Parameters: see ``PLANT_SCHEMA`` in ``fjr_plant.plant_config`` (and the README's table).
-
-Safe torque
------------
-(``SAFE_TORQUE_DOC`` of ``fjr_plant.plant_config``, appended here at import.)
+A thin binding of :class:`fjr_plant.plant_config.Plant` (model + simulator) to ROS 2: it
+declares ``PLANT_SCHEMA``, publishes the contact wrench, the joint states and the
+constraint state of each simulated state (in that order, one stamp), applies the rotor
+torques of ``effort_controller/commands``, and keeps time — ``realtime`` (sim time follows
+the wall clock: absolute deadlines, a late tick integrates the elapsed periods and
+publishes one state) or ``lockstep`` (one period per answered state, ``/clock``). The
+loop is ``fjr_common.rt_loop``. Topics, timing, refusals and the safe torque are
+specified in docs/interfaces.md.
 """
 
 from __future__ import annotations
 
 import array
+import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
-from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
@@ -107,13 +32,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState
+from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
+from fjr_common.interfaces import parse_command_stamp
+from fjr_common.rt_loop import Loop
 
 from .codegen import compile_function
-from .plant_config import PLANT_SCHEMA, SAFE_TORQUE_DOC, build_plant
-from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
+from .plant_config import PLANT_SCHEMA, build_plant
 from .simulator import build_outputs
-
-__doc__ += SAFE_TORQUE_DOC + "\n"
 
 __all__ = ["PlantNode", "main", "run", "PUBLISHER_DEPTH", "COMMAND_DEPTH", "EXIT_BAD_PARAMETERS"]
 
@@ -121,8 +46,10 @@ PUBLISHER_DEPTH = 1000        # state publishers (reliable); /clock too. Deep wr
                               # keep-last 10 a slow reliable reader (a recorder) lost samples at 1 kHz
 COMMAND_DEPTH = 10            # effort_controller/commands subscription (reliable)
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused commands
-SUBSCRIBER_POLL_S = 0.02      # lockstep: how often to look for joint_states subscribers
+SUBSCRIBER_POLL_S = 0.02      # how often to look for subscribers before state 0
 FINAL_ACK_TIMEOUT_S = 1.0     # at the end, wait at most this long for the last state to be acked
+
+
 def _float_array(n: int) -> array.array:
     return array.array("d", bytes(8 * n))
 
@@ -132,17 +59,27 @@ def _view(buf: array.array) -> np.ndarray:
     return np.frombuffer(buf, dtype=np.float64)
 
 
+def _percentiles(a) -> dict | None:
+    x = np.asarray(a, float) * 1e3
+    if not x.size:
+        return None
+    return {"p50_ms": float(np.percentile(x, 50)), "p99_ms": float(np.percentile(x, 99)),
+            "p99.9_ms": float(np.percentile(x, 99.9)), "max_ms": float(x.max()), "count": int(x.size)}
+
+
 class PlantNode(Node):
-    """The simulated robot (node name ``plant``); see the module docstring."""
+    """The simulated robot (node name ``plant``); see docs/interfaces.md."""
 
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
-        v = self.values = self._declare_parameters()
+        v = self.values = declare_schema_parameters(self, PLANT_SCHEMA)
         self.plant = plant = build_plant(v)       # ParameterError if q(0) cannot be placed
         sim = plant.sim
         n = self.n = plant.n
         m = plant.robot.m
         self.lockstep = v["timing_mode"] == "lockstep"
+        self.dt = sim.dt
+        self._dt_ns = round(sim.dt * 1e9)
         self._max_abs_torque = v["max_abs_torque"]
         self._final_step = (math.ceil(v["duration_s"] * v["rate_hz"] - 1e-9)
                             if v["duration_s"] > 0 else None)
@@ -165,7 +102,7 @@ class PlantNode(Node):
         self._abs = np.zeros(n)
         self._refused = 0
         self._timeouts = 0
-        self._ignored = 0                # lockstep: commands with no state awaiting an answer
+        self._ignored = 0                # commands with no state awaiting an answer / for another state
         self._nonfinite = 0              # torques caught non-finite at the simulator's door
         self._republished = 0            # lockstep: state 0 re-published before the first answer
         self._last_refusal_log = -math.inf
@@ -173,6 +110,22 @@ class PlantNode(Node):
         self._max_sigma = np.zeros(m)
         self._max_sigma_dot = np.zeros(m)
         self._tmp_m = np.zeros(m)
+
+        # Realtime clock (sim time t = k·dt follows the wall clock from t0) and its accounting.
+        self._t0 = math.nan              # monotonic wall time of state 0
+        self._k = 0                      # index of the latest published state
+        self._late_ticks = 0
+        self._skipped = 0
+        self._published = 0
+        self._cmd_k = -1                 # realtime: state index current when the last valid command came
+        self._timed_out = False          # realtime: the command watchdog holds the safe torque
+        self._in_time = 0                # realtime: states whose answer came before the next state was due
+        self._answered_k = -1            # the latest state index an arrived command answered
+        self._commands = 0
+        self._stats = bool(v["stats_path"])
+        self._lateness = array.array("d")       # publish wall time − (t0 + k·dt), per published state
+        self._cmd_latency = array.array("d")    # command arrival − (t0 + stamp), per command
+        self._period_s = array.array("d")       # wall time between consecutive published states
 
         # Messages, allocated once; the headers share one Time, refilled per state.
         self._stamp = Time()
@@ -198,44 +151,26 @@ class PlantNode(Node):
         self._clock_msg = ClockMsg()
         self._clock_msg.clock = self._stamp
 
-        self._js_pub = self.create_publisher(JointState, "joint_states", PUBLISHER_DEPTH)
+        self.loop = Loop(self, v["loop"])
         self._wrench_pub = self.create_publisher(WrenchStamped, "contact_wrench", PUBLISHER_DEPTH)
+        self._js_pub = self.create_publisher(JointState, "joint_states", PUBLISHER_DEPTH)
         self._cs_pub = self.create_publisher(ConstraintState, "constraint_state", PUBLISHER_DEPTH)
         self._clock_pub = (self.create_publisher(ClockMsg, "/clock", PUBLISHER_DEPTH)
                            if self.lockstep else None)
-        self.create_subscription(Float64MultiArray, "effort_controller/commands", self._on_command,
-                                 COMMAND_DEPTH)
+        self.loop.subscribe(Float64MultiArray, "effort_controller/commands", self._on_command, COMMAND_DEPTH)
 
         #: Completed (with exit code 0) when duration_s is reached.
         self.done = Future()
         self._finished = False
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._started = False            # state 0 published
         self._awaiting = False           # lockstep: the latest published state awaits its answer
+        self._awaiting_since = 0.0
         self._answered = False           # lockstep: some state was answered (the loop runs)
-        if self.lockstep:
-            self._timers = [self.create_timer(SUBSCRIBER_POLL_S, self._on_wait_subscribers, clock=steady),
-                            self.create_timer(v["lockstep_timeout_s"], self._on_timeout, clock=steady)]
-            self._wait_timer, self._timeout_timer = self._timers
-            self._timeout_timer.cancel()
-        else:
-            self._timers = [self.create_timer(1.0 / v["rate_hz"], self._on_tick, clock=steady)]
         self.get_logger().info(
             f"{n}-link plant, {v['constraint.kind']} constraint, {v['timing_mode']} at {v['rate_hz']:g} Hz"
             f" ({v['substeps']} RK4 sub-steps), λ(0) = {self._measure()[0].tolist()}, "
             f"safe torque '{v['safe_torque']}'"
             + (f", stops at t = {v['duration_s']:g} s" if self._final_step is not None else ""))
-        if not self.lockstep:
-            self._publish_state()
-
-    # -- parameters ----------------------------------------------------------------------
-    def _declare_parameters(self) -> dict:
-        """Declare every PLANT_SCHEMA parameter; return the validated values.
-
-        The values from the parameter files / ``-p`` go through the schema's check first,
-        so the node accepts exactly what the offline tools accept (an integer for a double
-        too) and a bad value is reported in the schema's words.
-        """
-        return declare_schema_parameters(self, PLANT_SCHEMA)   # fjr_common/ros_params.py
 
     # -- commands ------------------------------------------------------------------------
     def _accept(self, data) -> bool:
@@ -267,21 +202,37 @@ class PlantNode(Node):
         return False
 
     def _on_command(self, msg: Float64MultiArray) -> None:
-        if self._finished:
+        if self._finished or not self._started:
+            self._ignored += 1           # before state 0 nothing can be an answer
             return
-        if not self.lockstep:
-            self._cmd_valid = self._accept(msg.data)   # applied at the next tick
+        arrival = time.monotonic()
+        self._commands += 1
+        ns = parse_command_stamp(msg.layout)
+        k_cur = self._k
+        k_ans = k_cur if ns is None else round(ns / self._dt_ns)
+        if self.lockstep:
+            if not self._awaiting or k_ans != k_cur:
+                self._ignored += 1       # no state awaits an answer, or it answers another state
+                return
+            self._answered = True
+            self._advance(self._accept(msg.data), 1)
+            self._publish_state()
             return
-        if not self._awaiting:
-            self._ignored += 1
-            return
-        self._answered = True
-        self._advance(self._accept(msg.data))
-        self._publish_state()
+        # realtime: applied from the next tick on, whatever state it answered
+        valid = self._accept(msg.data)
+        self._cmd_valid = valid
+        if valid:
+            self._cmd_k = k_cur
+        if k_ans > self._answered_k:
+            self._answered_k = k_ans
+            if arrival < self._t0 + (k_ans + 1) * self.dt:
+                self._in_time += 1       # before the next state was due
+        if self._stats:
+            self._cmd_latency.append(arrival - (self._t0 + k_ans * self.dt))
 
     # -- stepping and publishing ----------------------------------------------------------
-    def _advance(self, use_command: bool) -> None:
-        """One period with the command (if use_command) or the safe torque."""
+    def _advance(self, use_command: bool, periods: int) -> None:
+        """``periods`` control periods with the command (if use_command) or the safe torque, held."""
         tau = self._tau_cmd if use_command else self.plant.safe_torque()
         self._safe_active = not use_command
         if not np.isfinite(tau, out=self._finite).all():  # cannot happen: commands are checked
@@ -293,7 +244,10 @@ class PlantNode(Node):
                 tau = np.zeros(self.n)
             self._safe_active = True
         self._tau[:] = tau
-        self.plant.sim.step(self._tau)
+        sim = self.plant.sim
+        for _ in range(periods):
+            sim.step(self._tau)
+        self._k = sim.steps
 
     def _measure(self) -> list[np.ndarray]:
         """λ, σ, A q̇, x_ee, force, energy at the current state (reused buffers)."""
@@ -303,7 +257,7 @@ class PlantNode(Node):
     def _publish_state(self) -> None:
         sim = self.plant.sim
         lam, sigma, sigma_dot, _x_ee, force, _energy = self._measure()
-        sec, nsec = divmod(round(sim.t * 1e9), 1_000_000_000)
+        sec, nsec = divmod(sim.steps * self._dt_ns, 1_000_000_000)   # t = k·dt, exact in ns
         self._stamp.sec = sec
         self._stamp.nanosec = nsec
         self._pos_q[:] = self._q
@@ -323,64 +277,151 @@ class PlantNode(Node):
         cs = self._cs
         cs.refused_commands = self._refused
         cs.command_timeouts = self._timeouts
+        cs.late_ticks = self._late_ticks
+        cs.skipped_states = self._skipped
         cs.safe_torque_active = self._safe_active
         np.maximum(self._max_sigma, np.abs(sigma, out=self._tmp_m), out=self._max_sigma)
         np.maximum(self._max_sigma_dot, np.abs(sigma_dot, out=self._tmp_m), out=self._max_sigma_dot)
         if self._clock_pub is not None:
             self._clock_pub.publish(self._clock_msg)
-        self._js_pub.publish(self._js)
+        # the wrench first: a controller woken by the joint state finds its wrench already there
         self._wrench_pub.publish(self._wrench)
+        self._js_pub.publish(self._js)
         self._cs_pub.publish(cs)
+        self._published += 1
         if self._final_step is not None and sim.steps >= self._final_step:
             self._finish()
         elif self.lockstep:
             self._awaiting = True
-            self._timeout_timer.reset()
+            self._awaiting_since = time.monotonic()
 
-    # -- timers ---------------------------------------------------------------------------
-    def _on_tick(self) -> None:
-        """Realtime: one period with the latest valid command, then publish."""
-        if not self._finished:
-            self._advance(self._cmd_valid)
-            self._publish_state()
-
-    def _on_wait_subscribers(self) -> None:
-        """Lockstep: publish state 0 once joint_states has enough subscribers."""
-        count = self._js_pub.get_subscription_count()
-        if count >= self.values["start_after_subscribers"]:
-            self._wait_timer.cancel()
-            self.get_logger().info(f"joint_states has {count} subscriber(s): publishing state 0")
-            self._publish_state()
-
-    def _on_timeout(self) -> None:
-        """Lockstep: no answer within lockstep_timeout_s of wall time."""
-        if self._finished or not self._awaiting:
+    # -- the loop ---------------------------------------------------------------------------
+    def spin(self) -> None:
+        """Wait for the subscribers, publish state 0, then run the timing mode until done."""
+        loop = self.loop
+        while not self.done.done() and loop.ok() and not self._subscribers_ready():
+            loop.spin_once(SUBSCRIBER_POLL_S)
+        if self.done.done() or not loop.ok():
             return
-        if not self._answered:
-            self._republished += 1       # nobody answers yet: offer state 0 again
-        else:
-            self._timeouts += 1
-            self._advance(False)
+        self.get_logger().info(f"{self._js_pub.get_subscription_count()} subscriber(s) on joint_states, "
+                               f"{self._cs_pub.get_subscription_count()} on constraint_state: publishing state 0")
+        self._started = True
+        self._t0 = time.monotonic()
         self._publish_state()
+        if self._stats:
+            self._lateness.append(time.monotonic() - self._t0)
+        if self.lockstep:
+            self._spin_lockstep()
+        else:
+            self._spin_realtime()
+
+    def _subscribers_ready(self) -> bool:
+        v = self.values
+        n = v["start_after_subscribers"]
+        return (self._js_pub.get_subscription_count() >= n
+                and self._cs_pub.get_subscription_count() >= v["start_after_observers"])
+
+    def _spin_realtime(self) -> None:
+        """Absolute deadlines t0 + k·dt. Between them, commands are taken as they come. At a
+        tick the elapsed whole periods are integrated under the held command and one state
+        is published; a tick that found more than one period elapsed is a late tick."""
+        loop, dt = self.loop, self.dt
+        t0 = self._t0
+        timeout = self.values["command_timeout_periods"]
+        last_pub = t0
+        while not self.done.done() and loop.ok():
+            deadline = t0 + (self._k + 1) * dt
+            now = time.monotonic()
+            while now < deadline:
+                loop.spin_once(deadline - now)
+                now = time.monotonic()
+            due = int((now - t0) / dt)
+            periods = due - self._k
+            if periods > 1:
+                self._late_ticks += 1
+                self._skipped += periods - 1
+            if self._final_step is not None:
+                periods = min(periods, self._final_step - self._k)
+            use = self._cmd_valid
+            if use and timeout and due - self._cmd_k > timeout:
+                use = False
+                if not self._timed_out:
+                    self._timed_out = True
+                    self._timeouts += 1
+                    self.get_logger().warning(
+                        f"no valid command for {due - self._cmd_k} periods (command_timeout_periods {timeout}): "
+                        f"applying the safe torque '{self.values['safe_torque']}' until one arrives")
+            elif use and self._timed_out:
+                self._timed_out = False
+                self.get_logger().info(f"commands are back at t = {self._k * dt:.3f} s")
+            self._advance(use, periods)
+            self._publish_state()
+            if self._stats:
+                done_at = time.monotonic()
+                self._lateness.append(done_at - (t0 + self._k * dt))
+                self._period_s.append(done_at - last_pub)
+                last_pub = done_at
+
+    def _spin_lockstep(self) -> None:
+        """One period per answered state (from the command callback); on a timeout of
+        lockstep_timeout_s: before the first answer state 0 again, afterwards one period
+        on the safe torque."""
+        loop = self.loop
+        limit = self.values["lockstep_timeout_s"]
+        while not self.done.done() and loop.ok():
+            left = self._awaiting_since + limit - time.monotonic()
+            if left > 0:
+                loop.spin_once(min(left, 0.1))
+                continue
+            if self._finished or not self._awaiting:
+                continue
+            if not self._answered:
+                self._republished += 1       # nobody answers yet: offer state 0 again
+            else:
+                self._timeouts += 1
+                self._advance(False, 1)
+            self._publish_state()
 
     def _finish(self) -> None:
         self._finished = True
         self._awaiting = False
-        for timer in self._timers:
-            timer.cancel()
         self.get_logger().info("duration reached: " + self.summary())
-        for pub in (self._js_pub, self._wrench_pub, self._cs_pub, self._clock_pub):
+        for pub in (self._wrench_pub, self._js_pub, self._cs_pub, self._clock_pub):
             if pub is not None:  # let reliable subscribers have the last state before we exit
                 pub.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT_S))
         self.done.set_result(0)
 
+    # -- summary --------------------------------------------------------------------------
+    def stats(self) -> dict:
+        lat = np.asarray(self._lateness)
+        due = self._k + 1
+        on_time = int((lat <= self.dt).sum()) if lat.size else None
+        return {"timing_mode": self.values["timing_mode"], "loop": self.values["loop"],
+                "rate_hz": self.values["rate_hz"], "states_published": self._published, "states_due": due,
+                "states_on_time": on_time, "late_ticks": self._late_ticks, "skipped_states": self._skipped,
+                "commands_received": self._commands, "commands_answered_in_time": self._in_time,
+                "refused": self._refused, "timeouts": self._timeouts, "ignored": self._ignored,
+                "lateness": _percentiles(lat), "command_latency": _percentiles(self._cmd_latency),
+                "period": _percentiles(self._period_s),
+                "max_abs_sigma": float(self._max_sigma.max()),
+                "wakeups": self.loop.wakeups, "taken": self.loop.taken}
+
+    def write_stats(self) -> None:
+        path = self.values["stats_path"]
+        if path:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(json.dumps(self.stats(), indent=2) + "\n")
+
     def summary(self) -> str:
         sim = self.plant.sim
-        s = (f"{sim.steps} steps to t = {sim.t:.6g} s, {self._refused} refused, "
+        s = (f"{sim.steps} steps to t = {sim.t:.6g} s, {self._published} states published, {self._refused} refused, "
              f"{self._timeouts} timeouts, max |σ| = {self._max_sigma.max():.3g}, "
              f"max |Aq̇| = {self._max_sigma_dot.max():.3g}")
         if self.lockstep:
             s += f", {self._ignored} ignored, state 0 re-published {self._republished} time(s)"
+        else:
+            s += (f", {self._late_ticks} late ticks ({self._skipped} states skipped), "
+                  f"{self._in_time} answered in time")
         if self._nonfinite:
             s += f", {self._nonfinite} NON-FINITE torques replaced"
         return s

@@ -11,8 +11,14 @@ float64[] residual
 float64[] velocity_residual
 # rotor torque actually applied over the step that ends at this stamp (N*m), rotor order
 float64[] applied_torque
-# commands refused since start (NaN/Inf, wrong length), and lockstep timeouts
+# commands refused since start (NaN/Inf, wrong length, implausible)
 uint64 refused_commands
+# command timeouts: lockstep, no answer within lockstep_timeout_s; realtime, no valid
+# command for command_timeout_periods periods (the safe torque is applied until one comes)
 uint64 command_timeouts
+# realtime: ticks that came late and integrated more than one period, and the periods
+# so integrated without a state of their own being published (the wall clock never slows)
+uint64 late_ticks
+uint64 skipped_states
 # true while the plant applies its safe torque (no valid command yet, or refused/timed out)
 bool safe_torque_active

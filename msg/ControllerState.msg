@@ -13,6 +13,7 @@ builtin_interfaces/Time state_stamp
 uint8 status
 
 float64[] q2d
+float64[] q2d_dot
 float64[] e_p
 float64[] e_p_dot
 float64[] lambda_d
@@ -31,6 +32,8 @@ float64[] tau_raw
 float64[] tau
 # wall time spent computing this command (s)
 float64 compute_time_s
+# states answered with the law since start
+uint64 answered_states
 uint64 refused_states
 uint64 stale_events
 uint64 deadline_misses

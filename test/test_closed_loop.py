@@ -44,7 +44,8 @@ import numpy as np
 import pytest
 
 from fjr_control import sim
-from fjr_control.controller_config import CONTROLLER_SCHEMA, build_controller, check_force_orientation
+from fjr_control.controller import build_controller, check_force_orientation
+from fjr_control.controller_config import CONTROLLER_SCHEMA
 from fjr_control.law import law_graph
 from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 

@@ -34,8 +34,8 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
 from fjr_control import sim
-from fjr_control.controller_config import (CONTROLLER_SCHEMA, build_controller, check_force_orientation,
-                                           law_parameters)
+from fjr_control.controller import build_controller, check_force_orientation, law_parameters
+from fjr_control.controller_config import CONTROLLER_SCHEMA
 from fjr_control.law import OUTPUT_NAMES, SmoothSlidingModeLaw, build_law_function, law_graph
 from fjr_control.layout import LawLayout
 from fjr_control.step2 import lie_derivative

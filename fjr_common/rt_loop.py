@@ -1,0 +1,181 @@
+"""What drives a node's control loop: a lean wait-set loop, or an rclpy executor as fallback.
+
+``loop: waitset`` (default) waits on the node's hot-path subscriptions with one rcl wait
+set and a timeout, then takes every message that is there and hands it to its callback —
+no executor, one wake-up per burst of messages. The node's other entities (parameter
+services, timers) are served between two control steps by a ``SingleThreadedExecutor``
+that never sees the hot path (its subscriptions sit in a :class:`HotPath` callback group,
+which no executor may execute). ``loop: executor`` runs the same callbacks through that
+executor instead. Both are tested; the wait-set path uses rclpy's private
+``_rclpy.WaitSet`` and ``Subscription.handle.take_message`` (rclpy 9.1.2, pinned in
+requirements.txt) — keep this module the only place that does.
+
+Also here: the optional real-time scheduling of a loop process (``SCHED_FIFO``, CPU
+affinity) and ``gc.freeze()`` after start-up. Measured costs: shared/notes/realtime_rclpy.md.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import resource
+import time
+
+from rclpy.callback_groups import CallbackGroup
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+__all__ = ["HotPath", "Loop", "LOOP_STYLES", "apply_realtime", "freeze_gc"]
+
+LOOP_STYLES = ("waitset", "executor")
+HOUSEKEEPING_PERIOD_S = 0.02      # parameter services & timers served at most this often (waitset)
+RT_CPU_LIMIT_S = 0.5              # RLIMIT_RTTIME: a SCHED_FIFO thread that runs this long without blocking gets SIGXCPU
+
+
+class HotPath(CallbackGroup):
+    """Callback group of the subscriptions a :class:`Loop` takes itself: no executor runs them."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
+class Loop:
+    """Drive ``node``'s hot-path subscriptions (``style`` 'waitset' or 'executor').
+
+    Create the hot subscriptions with :meth:`subscribe`; then call :meth:`spin_once`
+    repeatedly. Callbacks get the message only.
+    """
+
+    def __init__(self, node, style: str = "waitset", *, housekeeping_period_s: float = HOUSEKEEPING_PERIOD_S):
+        if style not in LOOP_STYLES:
+            raise ValueError(f"loop style {style!r} is not one of {LOOP_STYLES}")
+        self.node = node
+        self.style = style
+        self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
+        self._group = HotPath() if style == "waitset" else None
+        self._hot: list = []                  # (subscription, callback, message type)
+        self._ws = None
+        self._hk_period = housekeeping_period_s
+        self._hk_next = 0.0
+        self.wakeups = 0                      # wait returns with something ready (waitset)
+        self.taken = 0                        # messages taken from the hot subscriptions
+
+    def subscribe(self, msg_type, topic: str, callback, qos, *, wakes: bool = True, **kwargs):
+        """A hot-path subscription, taken by this loop in the order subscribed.
+
+        ``wakes``: whether a message on it ends a wait (waitset style; :meth:`set_wakes`
+        changes it). Every hot subscription is taken at every wake-up, waking or not.
+        """
+        cb = callback if self.style == "waitset" else self._counting(callback)
+        sub = self.node.create_subscription(msg_type, topic, cb, qos, callback_group=self._group, **kwargs)
+        self._hot.append([sub, callback, msg_type, wakes])
+        self._ws = None
+        return sub
+
+    def set_wakes(self, sub, wakes: bool) -> None:
+        for entry in self._hot:
+            if entry[0] is sub:
+                entry[3] = wakes
+
+    def ok(self) -> bool:
+        return self.node.context.ok()
+
+    def spin_once(self, timeout_s: float) -> int:
+        """Wait at most ``timeout_s`` for a message on a waking hot-path subscription, then
+        take every message that is there on all of them and hand each to its callback.
+
+        Returns the number of hot-path messages taken (executor style: callbacks run, at
+        most one). Housekeeping (the node's services and timers) runs when due.
+        """
+        if self.style == "executor":
+            before = self.taken
+            self.executor.spin_once(timeout_sec=max(timeout_s, 0.0))
+            return self.taken - before
+        hot = self._hot
+        if self._ws is None:
+            self._ws = _rclpy.WaitSet(len(hot), 0, 0, 0, 0, 0, self.node.context.handle)
+        ws = self._ws
+        ws.clear_entities()
+        waiting = 0
+        for sub, _, _, wakes in hot:
+            if wakes:
+                ws.add_subscription(sub.handle)
+                waiting += 1
+        timeout_ns = max(int(timeout_s * 1e9), 0)
+        if waiting:
+            ws.wait(timeout_ns)
+        elif timeout_ns:
+            time.sleep(timeout_ns * 1e-9)
+        n = 0
+        for sub, callback, msg_type, _ in hot:
+            with sub.handle:
+                take = sub.handle.take_message
+                raw = sub.raw
+                while True:
+                    got = take(msg_type, raw)
+                    if got is None:
+                        break
+                    n += 1
+                    callback(got[0])
+        if n:
+            self.wakeups += 1
+            self.taken += n
+        now = time.monotonic()
+        if now >= self._hk_next:
+            self._hk_next = now + self._hk_period
+            self.housekeeping()
+        return n
+
+    def housekeeping(self) -> None:
+        """Serve the node's non-hot entities once, without waiting (waitset style)."""
+        self.executor.spin_once(timeout_sec=0.0)
+
+    def _counting(self, callback):
+        """An executor-style callback that counts its messages in :attr:`taken`."""
+        def counted(msg):
+            self.taken += 1
+            callback(msg)
+        return counted
+
+    def shutdown(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+
+
+def apply_realtime(priority: int, cpus: list[int] | tuple[int, ...] = ()) -> str:
+    """Give every thread of this process SCHED_FIFO ``priority`` (1–99; 0 = leave as is)
+    and pin them to ``cpus`` (empty = leave as is). Threads created later inherit both.
+
+    Only for loops that always block (a wait with a timeout): a SCHED_FIFO thread that
+    spins starves the machine. As a safety net, RLIMIT_RTTIME ends a real-time thread
+    that runs ``RT_CPU_LIMIT_S`` without blocking (SIGXCPU). Returns what was done, or
+    raises PermissionError/OSError with the reason (the caller reports it).
+    """
+    done = []
+    tids = [int(t) for t in os.listdir("/proc/self/task")]
+    if cpus:
+        for tid in tids:
+            os.sched_setaffinity(tid, set(cpus))
+        done.append(f"CPUs {sorted(set(cpus))}")
+    if priority > 0:
+        limit = int(RT_CPU_LIMIT_S * 1e6)
+        resource.setrlimit(resource.RLIMIT_RTTIME, (limit, limit + 100_000))
+        param = os.sched_param(priority)
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+        done.append(f"SCHED_FIFO {priority} on {len(tids)} threads")
+    return ", ".join(done) or "default scheduling"
+
+
+def freeze_gc() -> None:
+    """Move everything allocated so far out of the collector's reach (``gc.freeze``): the
+    loop then allocates little, and a full collection of start-up objects (18.5 ms
+    measured in the plant) no longer lands in a control period."""
+    gc.collect()
+    gc.freeze()
