@@ -111,6 +111,7 @@ class SmoothSlidingModeLaw:
         th = self.layout.unpack(self.theta)
         self._alpha = th["alpha"].copy()
         self._Lambda_lambda = th["Lambda_lambda"].copy()
+        self._filter_h = None                     # advance_filter's coefficients for this h
 
     def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float) -> dict:
         self._q[:] = q
@@ -131,7 +132,9 @@ class SmoothSlidingModeLaw:
 
     def advance_filter(self, e_lam: np.ndarray, lam_tilde: np.ndarray, h: float) -> np.ndarray:
         """Exact ZOH advance of ė_λ = −α e_λ + Λ_λ λ̃ over h (λ̃ held)."""
-        a = self._alpha
-        decay = np.exp(-a * h)
-        gain = np.where(a > 0, -np.expm1(-a * h) / np.where(a > 0, a, 1.0), h)
-        return decay * e_lam + gain * self._Lambda_lambda * lam_tilde
+        if h != self._filter_h:                   # a sampled loop mostly repeats one h: compute once
+            a = self._alpha
+            self._decay = np.exp(-a * h)
+            self._gain = np.where(a > 0, -np.expm1(-a * h) / np.where(a > 0, a, 1.0), h) * self._Lambda_lambda
+            self._filter_h = h
+        return self._decay * e_lam + self._gain * lam_tilde

@@ -126,6 +126,8 @@ class PlantNode(Node):
         self._lateness = array.array("d")       # publish wall time − (t0 + k·dt), per published state
         self._cmd_latency = array.array("d")    # command arrival − (t0 + stamp), per command
         self._period_s = array.array("d")       # wall time between consecutive published states
+        self._last_pub: float | None = None
+        self._offset = 0.0               # realtime: seconds of the current period already integrated
 
         # Messages, allocated once; the headers share one Time, refilled per state.
         self._stamp = Time()
@@ -218,11 +220,25 @@ class PlantNode(Node):
             self._advance(self._accept(msg.data), 1)
             self._publish_state()
             return
-        # realtime: applied from the next tick on, whatever state it answered
+        # realtime: in force from its arrival on (the period so far is integrated with the
+        # torque that was in force), whatever state it answered
         valid = self._accept(msg.data)
+        if valid or self._cmd_valid:             # the torque in force changes
+            into = arrival - (self._t0 + self._k * self.dt)
+            if self._offset < into < self.dt:
+                self.plant.sim.advance(self._tau, into - self._offset)
+                self._offset = into
+            if valid:
+                self._tau[:] = self._tau_cmd
+                self._safe_active = False
+                self._cmd_k = k_cur
+                if self._timed_out:
+                    self._timed_out = False
+                    self.get_logger().info(f"commands are back at t = {self._k * self.dt:.3f} s")
+            else:
+                self._tau[:] = self.plant.safe_torque()
+                self._safe_active = True
         self._cmd_valid = valid
-        if valid:
-            self._cmd_k = k_cur
         if k_ans > self._answered_k:
             self._answered_k = k_ans
             if arrival < self._t0 + (k_ans + 1) * self.dt:
@@ -289,6 +305,12 @@ class PlantNode(Node):
         self._js_pub.publish(self._js)
         self._cs_pub.publish(cs)
         self._published += 1
+        if self._stats and self._started:
+            done_at = time.monotonic()
+            self._lateness.append(done_at - (self._t0 + sim.steps * self.dt))
+            if self._last_pub is not None:
+                self._period_s.append(done_at - self._last_pub)
+            self._last_pub = done_at
         if self._final_step is not None and sim.steps >= self._final_step:
             self._finish()
         elif self.lockstep:
@@ -308,8 +330,6 @@ class PlantNode(Node):
         self._started = True
         self._t0 = time.monotonic()
         self._publish_state()
-        if self._stats:
-            self._lateness.append(time.monotonic() - self._t0)
         if self.lockstep:
             self._spin_lockstep()
         else:
@@ -322,45 +342,47 @@ class PlantNode(Node):
                 and self._cs_pub.get_subscription_count() >= v["start_after_observers"])
 
     def _spin_realtime(self) -> None:
-        """Absolute deadlines t0 + k·dt. Between them, commands are taken as they come. At a
-        tick the elapsed whole periods are integrated under the held command and one state
-        is published; a tick that found more than one period elapsed is a late tick."""
-        loop, dt = self.loop, self.dt
+        """Absolute deadlines t0 + k·dt; sim time follows the wall clock. A command is in
+        force from its arrival (_on_command integrates up to it). At a tick the current
+        period is completed; a tick that finds more than one period elapsed (a late tick)
+        integrates the missed whole periods too, under the torque in force, and publishes
+        one state. After command_timeout_periods without a valid command the safe torque
+        is in force until the next one."""
+        loop, dt, sim = self.loop, self.dt, self.plant.sim
         t0 = self._t0
         timeout = self.values["command_timeout_periods"]
-        last_pub = t0
+        final = self._final_step
         while not self.done.done() and loop.ok():
             deadline = t0 + (self._k + 1) * dt
             now = time.monotonic()
             while now < deadline:
                 loop.spin_once(deadline - now)
                 now = time.monotonic()
-            due = int((now - t0) / dt)
-            periods = due - self._k
+            periods = int((now - t0) / dt) - self._k
+            if final is not None:
+                periods = min(periods, final - self._k)
             if periods > 1:
                 self._late_ticks += 1
                 self._skipped += periods - 1
-            if self._final_step is not None:
-                periods = min(periods, self._final_step - self._k)
-            use = self._cmd_valid
-            if use and timeout and due - self._cmd_k > timeout:
-                use = False
-                if not self._timed_out:
-                    self._timed_out = True
-                    self._timeouts += 1
-                    self.get_logger().warning(
-                        f"no valid command for {due - self._cmd_k} periods (command_timeout_periods {timeout}): "
-                        f"applying the safe torque '{self.values['safe_torque']}' until one arrives")
-            elif use and self._timed_out:
-                self._timed_out = False
-                self.get_logger().info(f"commands are back at t = {self._k * dt:.3f} s")
-            self._advance(use, periods)
-            self._publish_state()
-            if self._stats:
-                done_at = time.monotonic()
-                self._lateness.append(done_at - (t0 + self._k * dt))
-                self._period_s.append(done_at - last_pub)
-                last_pub = done_at
+            for i in range(periods):
+                if i == 0:
+                    sim.advance(self._tau, dt - self._offset, completes_period=True)
+                    self._offset = 0.0
+                else:
+                    if self._safe_active:        # the brake is a feedback: re-evaluated each period
+                        self._tau[:] = self.plant.safe_torque()
+                    sim.step(self._tau)
+            self._k = sim.steps
+            self._publish_state()                # reports the torque of the period that ended
+            if timeout and not self._timed_out and self._cmd_valid and sim.steps - self._cmd_k > timeout:
+                self._timed_out = True
+                self._timeouts += 1
+                self._safe_active = True
+                self.get_logger().warning(
+                    f"no valid command for {sim.steps - self._cmd_k} periods (command_timeout_periods "
+                    f"{timeout}): the safe torque '{self.values['safe_torque']}' until one arrives")
+            if self._safe_active:
+                self._tau[:] = self.plant.safe_torque()
 
     def _spin_lockstep(self) -> None:
         """One period per answered state (from the command callback); on a timeout of

@@ -227,6 +227,28 @@ class Simulator:
         self.t = self._t0 + self.steps * self.dt  # no accumulated round-off in t
         return self.x
 
+    def advance(self, tau: np.ndarray, h: float, *, completes_period: bool = False) -> np.ndarray:
+        """Integrate ``h`` seconds (0 < h ≤ dt, a part of the current period: ``substeps``
+        RK4 steps of h/substeps, projected) with τ held. With ``completes_period`` the
+        period ends here: ``steps`` + 1 and t = t0 + steps·dt exactly; else t += h.
+
+        For a plant on the wall clock that switches τ when a command arrives mid-period.
+        """
+        f = self._period
+        f.inputs[0][:] = self.x
+        f.inputs[1][0] = self.t
+        f.inputs[2][:] = tau
+        f.inputs[5][0] = h
+        (x_next,) = f.eval()
+        f.inputs[5][0] = self.dt
+        self.x[:] = x_next
+        if completes_period:
+            self.steps += 1
+            self.t = self._t0 + self.steps * self.dt
+        else:
+            self.t += h
+        return self.x
+
     def outputs(self) -> Outputs:
         f = self._outputs
         f.inputs[0][:] = self.x
