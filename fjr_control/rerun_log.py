@@ -21,7 +21,7 @@ series)::
     controller/state/{rho,v3,compute_time_s}
     controller/state/{status,refused_states,stale_events,deadline_misses}     (live only)
     arm                                   static Transform3D: y mirrored (2D views are y-down)
-    arm/surface                           static LineStrips2D, the line n·x = d
+    arm/surface                           static LineStrips2D, the constraint surface σ(x) = 0
     arm/links, arm/joints, arm/rotors, arm/contact_force, arm/reference, arm/desired_force
 
 ``controller/state`` fields and their index names: ``q2d``, ``q2d_dot``, ``e_p``,
@@ -55,15 +55,17 @@ dropped or resampled.
 The 2D arm (``arm/…``)
 ----------------------
 Planar serial arm, angles cumulative: tip_i = Σ_{j≤i} a_j (cos φ_j, sin φ_j),
-φ_j = q_1 + … + q_j. ``arm/links`` is the strip base → tips, ``arm/joints`` the base and
-joint points. ``arm/rotors``: at each joint a tick of length ``0.3 a_i`` at angle
-``φ_{i−1} + q_i + deflection_scale (q_m,i − q_i)``, so its angle to link i is the scaled
-spring deflection. ``arm/contact_force``: the surface's force on the end effector,
-``force_arrow_scale`` m/N, from the end effector. ``arm/reference``: the end effector at
+φ_j = q_1 + … + q_j, evaluated from the plant model's own expressions
+(fjr_plant.geometry), as are σ and the surface (any shape of fjr_plant.constraint:
+the line n·x = d, the circle |x − c| = r). ``arm/links`` is the strip base → tips,
+``arm/joints`` the base and joint points. ``arm/rotors``: at each joint a tick of length
+``0.3 a_i`` at angle ``φ_{i−1} + q_i + deflection_scale (q_m,i − q_i)``, so its angle to
+link i is the scaled spring deflection. ``arm/contact_force``: the surface's force on the
+end effector, ``force_arrow_scale`` m/N, from the end effector. ``arm/reference``: the end effector at
 the reference — the independent joints at q2d and the dependent ones solved (Newton,
-from the measured angles) so that the end effector is on the line; not drawn if that
-fails. ``arm/desired_force``: the desired surface force −n λd at the reference point.
-Only a one-row line constraint (the paper's wall) is drawn.
+from the measured angles) so that the end effector is on the surface; not drawn if that
+fails. ``arm/desired_force``: the desired surface force −n λd at the reference point
+(n the unit normal there, into the surface; first constraint row).
 """
 
 from __future__ import annotations
@@ -78,6 +80,9 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+
+from fjr_plant.constraint import Surface, make_constraint
+from fjr_plant.geometry import ArmGeometry
 
 __all__ = ["Geometry", "RunLogger", "log_run", "make_blueprint", "TIMELINE", "COMMAND_TIMELINE",
            "LIVE_ONLY", "CONTROLLER_ARRAY_FIELDS", "CONTROLLER_SCALAR_FIELDS", "stamp_ns"]
@@ -117,6 +122,17 @@ class Geometry:
 
     ``dependent_joints``: ordinary indices of the dependent joints q1 (the paper's demo:
     the elbow, ``(1,)``); the others are the independent q2, in ordinary order.
+
+    The constraint: ``constraint_kind`` (``'line'`` or ``'circle'``, fjr_plant.constraint)
+    and its parameter vector ``constraint_params`` in the order of the kind's
+    ``param_names``: line ``(θ, d)`` of n·x = d, n = (cos θ, sin θ); circle
+    ``(c_x, c_y, r, s)`` of |x − c| = r, s = +1 inside, −1 outside. For the line,
+    ``normal_angle`` θ and ``offset`` d may be given instead; when ``constraint_params``
+    is given, they are set from it. Sign conventions: constraint.py (σ ≥ 0 on the robot's
+    side, the normal points into the surface).
+
+    Kinematics, σ, A and the normal are evaluated from the model's own expressions
+    (fjr_plant.geometry.ArmGeometry, fjr_plant.constraint.Surface), built on first use.
     """
 
     joint_names: tuple[str, ...] = ("shoulder", "elbow")
@@ -125,6 +141,9 @@ class Geometry:
     normal_angle: float = 0.0
     offset: float = 1.0
     dependent_joints: tuple[int, ...] = (1,)
+    constraint_kind: str = "line"
+    constraint_params: tuple[float, ...] | None = None
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         n = len(self.joint_names)
@@ -136,6 +155,24 @@ class Geometry:
         if not all(0 <= i < n for i in self.dependent_joints) or not 0 < len(self.dependent_joints) < n:
             raise ValueError(f"geometry: dependent joints {list(self.dependent_joints)} must be fewer "
                              f"than {n} indices in [0, {n})")
+        kind = str(self.constraint_kind)
+        constraint = make_constraint(kind)
+        if self.constraint_params is None:
+            if kind != "line":
+                raise ValueError(f"geometry: a '{kind}' constraint needs constraint_params "
+                                 f"{constraint.param_names}")
+            params = (float(self.normal_angle), float(self.offset))
+        else:
+            params = tuple(float(v) for v in self.constraint_params)
+            if len(params) != constraint.n_params:
+                raise ValueError(f"geometry: a '{kind}' constraint has {constraint.n_params} parameters "
+                                 f"{constraint.param_names}, got {len(params)}")
+            if kind == "line":
+                object.__setattr__(self, "normal_angle", params[0])
+                object.__setattr__(self, "offset", params[1])
+        object.__setattr__(self, "constraint_kind", kind)
+        object.__setattr__(self, "constraint_params", params)
+        self._cache["constraint"] = constraint
 
     @property
     def n(self) -> int:
@@ -154,9 +191,45 @@ class Geometry:
         return [self.joint_names[i] for i in self.independent_joints]
 
     @property
+    def constraint(self):
+        """The constraint shape (fjr_plant.constraint)."""
+        return self._cache["constraint"]
+
+    @property
+    def _arm(self) -> ArmGeometry:
+        arm = self._cache.get("arm")
+        if arm is None:
+            arm = self._cache["arm"] = ArmGeometry.from_lengths(self.constraint, self.link_lengths,
+                                                                self.constraint_params)
+        return arm
+
+    @property
+    def _surface(self) -> Surface:
+        s = self._cache.get("surface")
+        if s is None:
+            s = self._cache["surface"] = Surface(self.constraint)
+        return s
+
+    @property
     def normal(self) -> np.ndarray:
-        """Unit normal n = (cos θ, sin θ) of the line n·x = d, pointing into the surface."""
+        """Unit normal n = (cos θ, sin θ) of the line n·x = d, pointing into the surface.
+        Only a line has one normal; for other shapes use :meth:`normal_at`."""
+        if self.constraint_kind != "line":
+            raise ValueError(f"geometry: a '{self.constraint_kind}' surface has no single normal; "
+                             "use normal_at(x)")
         return np.array([math.cos(self.normal_angle), math.sin(self.normal_angle)])
+
+    def normal_at(self, x) -> np.ndarray:
+        """Unit normal at the surface point x, pointing from the robot's side into the
+        surface (−∂σ/∂x normalised; the line: n = (cos θ, sin θ) everywhere)."""
+        if self.constraint_kind == "line":
+            return self.normal
+        return self._surface.normal(np.asarray(x, float)[:2], self.constraint_params)
+
+    @property
+    def surface_label(self) -> str:
+        """The surface's equation, as a label for the drawing."""
+        return {"line": "n·x = d", "circle": "|x − c| = r"}.get(self.constraint_kind, "σ(x) = 0")
 
     @property
     def reach(self) -> float:
@@ -165,58 +238,49 @@ class Geometry:
     @classmethod
     def from_meta(cls, meta: Mapping) -> "Geometry":
         """From RunData.meta (keys joint_names, rotor_joint_names, link_lengths,
-        constraint.normal_angle, constraint.offset, dependent_joints)."""
-        return cls(joint_names=tuple(meta.get("joint_names", cls.joint_names)),
-                   rotor_names=tuple(meta.get("rotor_joint_names", cls.rotor_names)),
-                   link_lengths=tuple(float(a) for a in meta.get("link_lengths", cls.link_lengths)),
-                   normal_angle=float(meta.get("constraint.normal_angle", cls.normal_angle)),
-                   offset=float(meta.get("constraint.offset", cls.offset)),
-                   dependent_joints=tuple(int(i) for i in meta.get("dependent_joints", cls.dependent_joints)))
+        dependent_joints, constraint.kind (default 'line') and the kind's parameters:
+        line constraint.normal_angle, constraint.offset (defaults 0, 1); circle
+        constraint.center, constraint.radius, constraint.side (required))."""
+        kind = str(meta.get("constraint.kind", "line"))
+        common = dict(joint_names=tuple(meta.get("joint_names", cls.joint_names)),
+                      rotor_names=tuple(meta.get("rotor_joint_names", cls.rotor_names)),
+                      link_lengths=tuple(float(a) for a in meta.get("link_lengths", cls.link_lengths)),
+                      dependent_joints=tuple(int(i) for i in meta.get("dependent_joints", cls.dependent_joints)))
+        if kind == "line":
+            return cls(**common, normal_angle=float(meta.get("constraint.normal_angle", cls.normal_angle)),
+                       offset=float(meta.get("constraint.offset", cls.offset)))
+        try:
+            c = make_constraint(kind).params_from_values(meta)
+        except KeyError as e:
+            raise ValueError(f"geometry: the meta has no {e.args[0]!r} for its '{kind}' constraint") from None
+        return cls(**common, constraint_kind=kind, constraint_params=tuple(c))
 
     def points(self, q) -> np.ndarray:
         """Base and link tips, (n+1, 2): forward kinematics, angles cumulative."""
-        phi = np.cumsum(np.asarray(q, float)[: self.n])
-        a = np.asarray(self.link_lengths)
-        out = np.zeros((self.n + 1, 2))
-        out[1:, 0] = np.cumsum(a * np.cos(phi))
-        out[1:, 1] = np.cumsum(a * np.sin(phi))
-        return out
+        return self._arm.points(np.asarray(q, float)[: self.n])
 
-    def sigma(self, q) -> float:
-        """σ(q) = d − n·x_ee (≥ 0 on the robot's side)."""
-        return float(self.offset - self.normal @ self.points(q)[-1])
+    def sigma(self, q):
+        """σ(q) (≥ 0 on the robot's side): a float for one constraint row, else an array
+        (line: d − n·x_ee)."""
+        sig = self._arm.sigma(np.asarray(q, float)[: self.n])
+        return float(sig[0]) if sig.size == 1 else sig
 
     def surface_points(self) -> np.ndarray:
-        """Two points of the line n·x = d, far enough apart to cross the whole view."""
-        n = self.normal
-        t = np.array([-n[1], n[0]])
-        half = 2.0 * self.reach + abs(self.offset)
-        p0 = self.offset * n
-        return np.stack([p0 - half * t, p0 + half * t])
+        """Points of the surface for drawing, in order: the line's two points
+        ``2·reach + |d|`` either side of the foot d n, far enough apart to cross the whole
+        view; the circle's closed rim; another shape traced from σ in the square of
+        half-width ``2·reach + |σ(base)|`` about the base (Surface.surface_points)."""
+        c = self.constraint_params
+        half = 2.0 * self.reach + abs(float(self._surface.sigma((0.0, 0.0), c)[0]))
+        return self._surface.surface_points(c, half_length=half, center=(0.0, 0.0))
 
     def reference_configuration(self, q2d, q_guess, *, tol: float = 1e-10, iters: int = 30):
         """Joint angles with the independent joints at ``q2d`` and the end effector on the
-        line (Newton on the dependent joint from ``q_guess``), or None (no solution found,
-        or more than one constraint row)."""
-        if self.m != 1:
+        surface (Newton on the dependent joints from ``q_guess``, ArmGeometry), or None
+        (no solution found, or not one dependent joint per constraint row)."""
+        if self.m != self.constraint.m:
             return None
-        q = np.array(q_guess, float)[: self.n].copy()
-        q[self.independent_joints] = np.asarray(q2d, float)
-        j = self.dependent_joints[0]
-        a = np.asarray(self.link_lengths)
-        nrm = self.normal
-        for _ in range(iters):
-            sig = self.sigma(q)
-            if abs(sig) < tol:
-                return q
-            phi = np.cumsum(q)
-            # ∂x_ee/∂q_j = Σ_{i ≥ j} a_i (−sin φ_i, cos φ_i)
-            dx = np.array([-(a[j:] * np.sin(phi[j:])).sum(), (a[j:] * np.cos(phi[j:])).sum()])
-            dsig = -float(nrm @ dx)
-            if abs(dsig) < 1e-12:
-                return None
-            q[j] -= sig / dsig
-        return q if abs(self.sigma(q)) < 1e-8 else None
+        return self._arm.reference_configuration(q2d, q_guess, self.dependent_joints, tol=tol, iters=iters)
 
 
 # --------------------------------------------------------------------------- paths
@@ -335,7 +399,7 @@ class RunLogger:
         # 2D views draw y down (rerun-io/rerun#1387): mirror y once so the arm is drawn y-up.
         rec.log("arm", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         rec.log("arm/surface", rr.LineStrips2D([self.geo.surface_points()], colors=[_GREY], radii=0.01,
-                                               labels=["n·x = d"]), static=True)
+                                               labels=[self.geo.surface_label]), static=True)
 
     def _group(self, key, series: list[tuple[str, str, tuple]]) -> _Columns:
         """A new group of (path, label, color) series, their SeriesLines logged once."""
@@ -508,7 +572,7 @@ class RunLogger:
                 b.ref_t.append(t_ns)
                 b.ref_point.append(p)
                 lam = float(np.asarray(lambda_d, float)[0]) if lambda_d is not None and len(lambda_d) else math.nan
-                b.ref_force.append(-self.force_arrow_scale * lam * geo.normal)
+                b.ref_force.append(-self.force_arrow_scale * lam * geo.normal_at(p))
         if len(b.t) >= self.max_rows:
             self._send_arm()
 
@@ -589,7 +653,7 @@ def log_run(rundata, path_rrd: str | Path, *, application_id: str = "fjr", recor
     """Write a RunData (fjr_control.rundata) to an .rrd with the live recorder's layout.
 
     Meta keys used: ``joint_names``, ``rotor_joint_names``, ``link_lengths``,
-    ``constraint.normal_angle``, ``constraint.offset``, ``dependent_joints`` (defaults: the
+    ``constraint.kind`` and its parameters (Geometry.from_meta), ``dependent_joints`` (defaults: the
     paper's arm), and ``joint_stiffness`` (K, per joint) for the link-joint efforts
     K (q_m − q) of ``joint_states/effort/<joint>``: without it those entities are not
     written. Per sample i, as the plant and controller would publish it at t[i]:

@@ -59,11 +59,20 @@ PLANT_SCHEMA = Schema("plant", [
     _vec("joint_stiffness", [20.0, 20.0], "Joint stiffness K = diag(k_i).", "N·m/rad", 1e-3, 1e7),
     _vec("rotor_inertia", [0.5, 0.5], "Rotor inertia J_m = diag(j_i), reflected to the link side.", "kg·m²",
          1e-6, 1e4),
-    Param("constraint.kind", "string", "line", "Constraint shape.", choices=("line",)),
+    Param("constraint.kind", "string", "line",
+          "Constraint shape: 'line' (constraint.normal_angle, constraint.offset) or 'circle' "
+          "(constraint.center, constraint.radius, constraint.side).", choices=("line", "circle")),
     Param("constraint.normal_angle", "double", 0.0,
           "Line: angle θ of the unit normal n = (cos θ, sin θ) pointing into the surface "
           "(0 = the paper's wall x = offset).", min=-math.pi, max=math.pi, unit="rad"),
     Param("constraint.offset", "double", 1.0, "Line: offset d of n·x = d.", min=-100.0, max=100.0, unit="m"),
+    Param("constraint.center", "double[]", [2.0, 0.0],
+          "Circle: center (c_x, c_y) of |x − c| = r (default: the disc of radius 1 touching the "
+          "paper's wall x = 1 at (1, 0)).", min=-100.0, max=100.0, length=2, unit="m"),
+    Param("constraint.radius", "double", 1.0, "Circle: radius r.", min=1e-3, max=100.0, unit="m"),
+    Param("constraint.side", "string", "outside",
+          "Circle: the robot's side, 'inside' (the disc's interior; the end effector presses outward "
+          "on the rim) or 'outside' (the exterior; it presses inward).", choices=("inside", "outside")),
     Param("constraint.dependent_joints", "int[]", [1],
           "Indices (0-based, ordinary order) of the dependent joints q1 = Ω(q2); "
           "the paper's demo: the elbow.", min=0, max=7),
@@ -143,8 +152,10 @@ class Plant:
 
 def model_parameters(v: dict, robot: FlexibleJointRobot, *, masses=None, stiffness=None,
                      rotor_inertia=None) -> np.ndarray:
-    """Flat p vector (model.ParamLayout) from schema values (overrides for estimates)."""
-    c = [v["constraint.normal_angle"], v["constraint.offset"]]
+    """Flat p vector (model.ParamLayout) from schema values (overrides for estimates); the
+    constraint's parameters as its kind packs them (constraint.py ``params_from_values``:
+    line (θ, d), circle (c_x, c_y, r, ±1 for inside/outside))."""
+    c = robot.constraint.params_from_values(v)
     return robot.layout.pack(v["link_lengths"], v["gravity"],
                              v["link_masses"] if masses is None else masses,
                              v["joint_stiffness"] if stiffness is None else stiffness,
