@@ -21,7 +21,7 @@ import os
 import resource
 import time
 
-from rclpy.callback_groups import CallbackGroup
+from rclpy.callback_groups import CallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
@@ -75,8 +75,15 @@ class Loop:
         """
         cb = callback if self.style == "waitset" else self._counting(callback)
         sub = self.node.create_subscription(msg_type, topic, cb, qos, callback_group=self._group, **kwargs)
-        self._hot.append([sub, callback, msg_type, wakes])
+        with_info = sub._callback_type is sub.CallbackType.WithMessageInfo
+        self._hot.append([sub, callback, msg_type, wakes, with_info])
         self._ws = None
+        if self._group is not None and sub.event_handlers:
+            # QoS events (message lost, incompatible QoS) are served by housekeeping, not the hot path
+            events = self._events = getattr(self, "_events", None) or ReentrantCallbackGroup()
+            for handler in sub.event_handlers:
+                handler.callback_group = events
+                events.add_entity(handler)
         return sub
 
     def set_wakes(self, sub, wakes: bool) -> None:
@@ -104,7 +111,7 @@ class Loop:
         ws = self._ws
         ws.clear_entities()
         waiting = 0
-        for sub, _, _, wakes in hot:
+        for sub, _, _, wakes, _ in hot:
             if wakes:
                 ws.add_subscription(sub.handle)
                 waiting += 1
@@ -114,7 +121,7 @@ class Loop:
         elif timeout_ns:
             time.sleep(timeout_ns * 1e-9)
         n = 0
-        for sub, callback, msg_type, _ in hot:
+        for sub, callback, msg_type, _, with_info in hot:
             with sub.handle:
                 take = sub.handle.take_message
                 raw = sub.raw
@@ -123,7 +130,10 @@ class Loop:
                     if got is None:
                         break
                     n += 1
-                    callback(got[0])
+                    if with_info:
+                        callback(got[0], got[1])
+                    else:
+                        callback(got[0])
         if n:
             self.wakeups += 1
             self.taken += n
@@ -139,6 +149,14 @@ class Loop:
 
     def _counting(self, callback):
         """An executor-style callback that counts its messages in :attr:`taken`."""
+        import inspect
+
+        if len(inspect.signature(callback).parameters) == 2:
+            def counted_with_info(msg, info):
+                self.taken += 1
+                callback(msg, info)
+            return counted_with_info
+
         def counted(msg):
             self.taken += 1
             callback(msg)

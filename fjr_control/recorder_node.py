@@ -48,10 +48,10 @@ import numpy as np
 import rclpy
 import rerun as rr
 from geometry_msgs.msg import WrenchStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -62,6 +62,7 @@ from fjr_common.params import check_dependent_joints
 from fjr_common.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
                                   exit_bad_start)
 
+from .bag import BagWriter
 from .rerun_log import CONTROLLER_ARRAY_FIELDS, Geometry, RunLogger, make_blueprint, stamp_ns
 
 __all__ = ["RECORDER_SCHEMA", "RecorderNode", "open_recording", "check_url", "check_path", "run", "main",
@@ -112,12 +113,16 @@ RECORDER_SCHEMA = Schema("recorder", [
           "message.", min=0, max=1_000_000),
     Param("flush_period_s", "double", 0.1, "Wall-clock period of sending buffered rows to Rerun.",
           min=0.005, max=10.0, unit="s"),
-    Param("queue_depth", "int", 1000, "Depth of every (reliable, keep-last) subscription.", min=1,
-          max=1_000_000),
+    Param("queue_depth", "int", 10000, "Depth of every (reliable, keep-last) subscription: 10 s at 1 kHz, "
+          "so a stall of the recorder loses nothing.", min=1, max=1_000_000),
     Param("controller_state_topic", "string", "controller/state", "fjr/ControllerState topic."),
-    Param("executor", "string", "events", "rclpy executor: 'events' (rclpy.experimental.EventsExecutor, "
-          "C++: ≈ 3× less CPU per message here) or 'single_threaded' (SingleThreadedExecutor).",
-          choices=("events", "single_threaded")),
+    Param("loop", "string", "waitset", "What drives it: 'waitset' (every batch_period_s, take all that "
+          "arrived on every topic, raw, through one wait set; fjr_common/rt_loop.py) or 'executor' (rclpy's "
+          "SingleThreadedExecutor, one message per callback; the fallback).", choices=("waitset", "executor")),
+    Param("batch_period_s", "double", 0.01, "'waitset': wall time between two takes of everything queued.",
+          min=0.0, max=1.0, unit="s"),
+    Param("bag_path", "string", "", "If set: also write every message, as received (CDR), to this ROS 2 bag "
+          "file (MCAP, rosbag2's storage format), readable by ros2 bag, Foxglove, PlotJuggler."),
     Param("stats_path", "string", "", "If set: JSON with message counts, receive lag and flush times, "
           "written at exit."),
 ], checks=[_check_recorder])
@@ -226,11 +231,14 @@ class RecorderNode(Node):
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["queue_depth"],
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
         topics = dict(TOPICS, controller_state=v["controller_state_topic"])
-        types = {"joint_states": JointState, "contact_wrench": WrenchStamped, "constraint_state": ConstraintState,
-                 "commands": Float64MultiArray, "controller_state": ControllerState}
-        callbacks = {"joint_states": self._on_joint_states, "contact_wrench": self._on_wrench,
-                     "constraint_state": self._on_constraint, "commands": self._on_command,
-                     "controller_state": self._on_controller_state}
+        self.types = types = {"joint_states": JointState, "contact_wrench": WrenchStamped,
+                              "constraint_state": ConstraintState, "commands": Float64MultiArray,
+                              "controller_state": ControllerState}
+        handlers = {"joint_states": self._on_joint_states, "contact_wrench": self._on_wrench,
+                    "constraint_state": self._on_constraint, "commands": self._on_command,
+                    "controller_state": self._on_controller_state}
+        from fjr_common.rt_loop import Loop
+        self.loop = Loop(self, v["loop"])
         self.subs = {}
         for key, topic in topics.items():
             events = SubscriptionEventCallbacks(
@@ -238,13 +246,45 @@ class RecorderNode(Node):
                     f"'{t}': a publisher's QoS is incompatible with this reliable subscription "
                     f"({ev.last_policy_kind}); its messages are not received"),
                 message_lost=lambda ev, k=key: self._on_lost(k, ev.total_count_change))
-            self.subs[key] = self.create_subscription(types[key], topic, callbacks[key], qos,
-                                                      event_callbacks=events)
-        self.create_timer(v["flush_period_s"], self.flush)
+            self.subs[key] = self.loop.subscribe(types[key], topic, self._raw(key, handlers[key]), qos,
+                                                 wakes=False, raw=True, event_callbacks=events)
+        self.bag = None
+        if v["bag_path"]:
+            type_names = {k: f"{t.__module__.split('.')[0]}/msg/{t.__name__}" for k, t in types.items()}
+            try:
+                self.bag = BagWriter(v["bag_path"], {self.subs[k].topic_name: type_names[k] for k in self.subs})
+            except OSError as e:
+                raise ParameterError(f"recorder: parameter 'bag_path': cannot write {v['bag_path']!r}: "
+                                     f"{e.strerror or e}") from None
+        self._bag_topic = {k: self.subs[k].topic_name for k in self.subs}
+        self._next_flush = 0.0
+        # What the publishers say they sent, for the report of what was missed (see missed()).
+        self._first: dict[str, tuple] = {}
+        self._last: dict[str, tuple] = {}
         where = {"save": f"file {v['path']}", "connect": f"viewer at {v['url']}", "spawn": "a spawned viewer"}
         self.get_logger().info(
             "recording " + ", ".join(sorted(self.subs[k].topic_name for k in self.subs)) + " to "
-            + " and ".join(where[k] for k in v["sink"].split("+")))
+            + " and ".join(where[k] for k in v["sink"].split("+"))
+            + (f" and the bag {v['bag_path']}" if self.bag else "") + f" (loop '{v['loop']}')")
+
+    def _raw(self, key: str, handler):
+        """The subscription callback: the serialized message into the bag, then decoded to Rerun."""
+        typ = self.types[key]
+
+        def on_message(data: bytes, info) -> None:
+            if self.bag is not None:
+                self.bag.write(self._bag_topic[key], data, info["received_timestamp"], info["source_timestamp"])
+            handler(deserialize_message(data, typ))
+        return on_message
+
+    def spin_once(self, timeout: float) -> int:
+        """Take everything queued (after waiting ``timeout``), and flush to Rerun when due."""
+        got = self.loop.spin_once(timeout)
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._next_flush = now + self.values["flush_period_s"]
+            self.flush()
+        return got
 
     # -- callbacks -----------------------------------------------------------------------
     def _received(self, key: str, stamp) -> int:
@@ -299,6 +339,8 @@ class RecorderNode(Node):
 
     def _on_constraint(self, msg: ConstraintState) -> None:
         t = self._received("constraint_state", msg.header.stamp)
+        self._first.setdefault("plant", msg.sequence)
+        self._last["plant"] = msg.sequence
         self.log.constraint(t, msg.multipliers, msg.residual, msg.velocity_residual, msg.applied_torque,
                             {"refused_commands": msg.refused_commands, "command_timeouts": msg.command_timeouts,
                              "safe_torque_active": float(msg.safe_torque_active)})
@@ -312,7 +354,11 @@ class RecorderNode(Node):
 
     def _on_controller_state(self, msg: ControllerState) -> None:
         t = self._received("controller_state", msg.header.stamp)
-        fields = {f: getattr(msg, f) for f in CONTROLLER_ARRAY_FIELDS if f != "q2d_dot"}
+        self._last["controller"] = (msg.answered_states + msg.refused_states,
+                                    msg.answered_states + msg.refused_states + msg.stale_events)
+        fields = {f: getattr(msg, f) for f in CONTROLLER_ARRAY_FIELDS}
+        if not len(fields["q2d_dot"]):            # a ControllerState without it: derived (rerun_log)
+            del fields["q2d_dot"]
         fields.update(rho=msg.rho, v3=msg.v3, compute_time_s=msg.compute_time_s, status=msg.status,
                       refused_states=msg.refused_states, stale_events=msg.stale_events,
                       deadline_misses=msg.deadline_misses)
@@ -329,6 +375,26 @@ class RecorderNode(Node):
         if self._stats:
             self._flush_s.append(time.perf_counter() - t0)
 
+    def missed(self) -> dict:
+        """Per topic, how many messages the publishers sent that this recorder did not get,
+        from their own counters: ConstraintState.sequence (one state = one message on each
+        plant topic) and the controller's answered/refused/stale counts (one command per
+        answered or refused state, one ~/state per answer, refusal or stale event). The
+        plant topics are counted from the first state recorded; the controller's since its start."""
+        out = {}
+        if "plant" in self._last:
+            span = self._last["plant"] + 1
+            for k in ("joint_states", "contact_wrench", "constraint_state"):
+                out[k] = {"published": span, "received": self.counts[k], "missed": span - self.counts[k],
+                          "first_sequence": self._first["plant"]}
+        if "controller" in self._last:
+            commands, states = self._last["controller"]
+            out["commands"] = {"published": commands, "received": self.counts["commands"],
+                               "missed": commands - self.counts["commands"]}
+            out["controller_state"] = {"published": states, "received": self.counts["controller_state"],
+                                       "missed": states - self.counts["controller_state"]}
+        return out
+
     def total(self) -> int:
         return sum(self.counts.values())
 
@@ -337,8 +403,10 @@ class RecorderNode(Node):
         s = ", ".join(f"{topics[k]}={c}" for k, c in self.counts.items())
         bad = {k: c for k, c in self.refused.items() if c}
         lost = {k: c for k, c in self.lost.items() if c}
+        missed = {k: m["missed"] for k, m in self.missed().items() if m["missed"]}
         return (f"messages received: {s}" + (f"; not logged: {bad}" if bad else "")
-                + (f"; lost in DDS: {lost}" if lost else ""))
+                + (f"; lost in DDS: {lost}" if lost else "")
+                + (f"; MISSED (publishers' counts): {missed}" if missed else "; none missed (publishers' counts)"))
 
     def close(self) -> None:
         """Send what is buffered, flush and close the sinks (idempotent)."""
@@ -351,6 +419,8 @@ class RecorderNode(Node):
         except Exception as e:  # noqa: BLE001 - a viewer that went away must not hide the file
             self.get_logger().error(f"flushing the recording failed: {e}")
         self.rec.disconnect()
+        if self.bag is not None:
+            self.bag.close()
         if self._stats:
             self.write_stats(self.values["stats_path"])
 
@@ -366,24 +436,12 @@ class RecorderNode(Node):
                "lag_receive_minus_stamp": {k: pct(v) for k, v in self._lag.items()},
                "flushes": int(f.size), "flush_total_s": float(f.sum()),
                "flush_max_ms": float(f.max() * 1e3) if f.size else None,
-               "values_logged": self.log.values_logged,
+               "values_logged": self.log.values_logged, "missed": self.missed(),
+               "bag": {"path": self.values["bag_path"], "counts": self.bag.counts} if self.bag else None,
+               "loop": self.values["loop"], "wakeups": self.loop.wakeups,
                "first_last_stamp_ns": self._stamps}
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps(out, indent=2))
-
-
-def make_executor(kind: str):
-    """The executor of parameter ``executor``.
-
-    Measured here (5 topics × 1 kHz, a counting node): SingleThreadedExecutor ≈ 70–80 %
-    of a core, EventsExecutor ≈ 25 %; idle ≈ 1–2 % both; both stop on SIGINT/SIGTERM with
-    this module's handlers (spin_once with a timeout returns to Python, where the
-    handlers run)."""
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-
-        return EventsExecutor()
-    return SingleThreadedExecutor()
 
 
 def _fail(e: Exception) -> int:
@@ -408,21 +466,19 @@ def run(args: list[str] | None = None) -> int:
     except Exception as e:  # noqa: BLE001 - rcl's argument parser
         return _fail(ParameterError(f"cannot parse the command line: {e}"))
     node = None
-    executor = None
     try:
         try:
             node = RecorderNode()
         except ParameterError as e:
             return _fail(e)
-        executor = make_executor(node.values["executor"])
-        executor.add_node(node)
+        batch = node.values["batch_period_s"] if node.values["loop"] == "waitset" else 0.05
         while not signals:
-            executor.spin_once(timeout_sec=0.1)
+            node.spin_once(batch)
         # Take what is still queued: until no message arrives for DRAIN_IDLE_S (or a second signal).
         end = time.monotonic() + DRAIN_MAX_S
         last, idle_since = node.total(), time.monotonic()
         while len(signals) < 2 and time.monotonic() < end and time.monotonic() - idle_since < DRAIN_IDLE_S:
-            executor.spin_once(timeout_sec=0.01)
+            node.spin_once(0.01)
             if node.total() != last:
                 last, idle_since = node.total(), time.monotonic()
         node.close()
@@ -433,11 +489,8 @@ def run(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.close()
-            if executor is not None:
-                executor.remove_node(node)
+            node.loop.shutdown()
             node.destroy_node()
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
         for s, h in old.items():
             signal.signal(s, h)

@@ -296,6 +296,7 @@ class PlantNode(Node):
         cs.late_ticks = self._late_ticks
         cs.skipped_states = self._skipped
         cs.safe_torque_active = self._safe_active
+        cs.sequence = self._published
         np.maximum(self._max_sigma, np.abs(sigma, out=self._tmp_m), out=self._max_sigma)
         np.maximum(self._max_sigma_dot, np.abs(sigma_dot, out=self._tmp_m), out=self._max_sigma_dot)
         if self._clock_pub is not None:

@@ -2,6 +2,8 @@
 # Sign convention: sigma(q) >= 0 on the robot's side of the surface, sigma = 0 on it;
 # multipliers > 0 means the end effector presses on the surface (control_law.md §1).
 std_msgs/Header header
+# index of this state among those published (0, 1, 2, ...): an observer counts what it missed
+uint64 sequence
 
 # lambda, the constraint multipliers (N for a surface constraint), one per constraint row
 float64[] multipliers

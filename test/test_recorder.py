@@ -9,6 +9,7 @@ back with ``rerun.chunk.RrdReader`` and compared with what was published.
 from __future__ import annotations
 
 import math
+import json
 import re
 import signal
 import socket
@@ -80,7 +81,7 @@ def sample(i: int) -> dict:
         "applied_torque": [0.5 * i, -0.25 * i],
         "refused_commands": i, "command_timeouts": 2 * i, "safe_torque_active": bool(i % 2),
         "command": [i + 0.25, -i - 0.5],
-        "ctl": {"q2d": [0.785 + 1e-5 * i], "e_p": [1e-3 * i], "e_p_dot": [2e-3 * i],
+        "ctl": {"q2d": [0.785 + 1e-5 * i], "q2d_dot": [0.5 + 1e-4 * i], "e_p": [1e-3 * i], "e_p_dot": [2e-3 * i],
                 "lambda_d": [5.0 + 0.01 * i], "lambda_measured": [5.0 + 1e-3 * i], "lambda_tilde": [9e-3 * i],
                 "e_lambda": [3e-3 * i], "s": [4e-3 * i, 5e-3 * i], "z1_tilde": [6e-3 * i, 7e-3 * i],
                 "z2_tilde": [8e-3 * i, 9e-3 * i], "tau_raw": [0.3 * i, 0.4 * i], "tau": [0.2 * i, 0.1 * i],
@@ -201,7 +202,9 @@ def live_run(ros_domain, ros_env, tmp_path_factory):
     """Recorder (sink=save) + N messages of every topic at ~1 kHz, then SIGINT."""
     d = tmp_path_factory.mktemp("live")
     rrd = d / "out" / "run.rrd"
-    rec = NodeProcess("recorder", recorder_args(rrd), env=ros_env, log_dir=d, name="recorder")
+    bag = d / "out" / "run.mcap"
+    rec = NodeProcess("recorder", recorder_args(rrd, "-p", f"bag_path:={bag}", "-p", f"stats_path:={d / 'stats.json'}"),
+                      env=ros_env, log_dir=d, name="recorder")
     probe = RosProbe(ros_domain, "synthetic_publisher")
     try:
         pub = SyntheticPublisher(probe)
@@ -215,7 +218,41 @@ def live_run(ros_domain, ros_env, tmp_path_factory):
     finally:
         rec.stop(signal.SIGKILL)
         probe.close()
-    return {"rrd": rrd, "code": code, "log": rec.stdout + rec.stderr, "rate": rate, "proc": rec}
+    return {"rrd": rrd, "bag": bag, "stats": d / "stats.json", "code": code, "log": rec.stdout + rec.stderr,
+            "rate": rate, "proc": rec}
+
+
+def test_bag_holds_every_message_read_by_an_independent_reader(live_run):
+    """The ROS 2 bag (MCAP, rosbag2's profile), read back with mcap_ros2 — which decodes from the
+    schemas stored in the file, not from our message classes: every message of every topic, in
+    order, with its values."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(live_run["bag"], "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        schemas = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+        decoded: dict[str, list] = {}
+        for _schema, channel, _message, msg in reader.iter_decoded_messages():
+            decoded.setdefault(channel.topic, []).append(msg)
+    assert schemas == {"/joint_states": "sensor_msgs/msg/JointState",
+                       "/contact_wrench": "geometry_msgs/msg/WrenchStamped",
+                       "/constraint_state": "fjr/msg/ConstraintState",
+                       "/effort_controller/commands": "std_msgs/msg/Float64MultiArray",
+                       "/controller/state": "fjr/msg/ControllerState"}
+    assert {t: len(m) for t, m in decoded.items()} == {t: N for t in schemas}
+    samples = [sample(i) for i in range(N)]
+    for s, js, w, cs, cmd, ctl in zip(samples, *(decoded[t] for t in schemas)):
+        assert js.header.stamp.sec * 1_000_000_000 + js.header.stamp.nanosec == s["t_ns"]
+        assert list(js.position) == s["position"] and list(js.effort) == s["effort"]
+        assert [w.wrench.force.x, w.wrench.force.y] == s["force"]
+        assert list(cs.multipliers) == s["multipliers"] and cs.refused_commands == s["refused_commands"]
+        assert list(cmd.data) == s["command"]
+        assert list(ctl.q2d_dot) == s["ctl"]["q2d_dot"] and ctl.deadline_misses == s["ctl"]["deadline_misses"]
+    stats = json.loads(live_run["stats"].read_text())
+    assert stats["bag"]["counts"] == {t: N for t in schemas}
 
 
 # --------------------------------------------------------------------------- live recording
@@ -244,12 +281,11 @@ def test_every_message_recorded_with_its_values(live_run):
         assert np.all(np.diff(t_cmd) >= 0), "command sim_time must follow the joint states"
         assert set(t_cmd) <= set(stamps)
         assert np.max(np.abs(t_cmd - np.array(stamps))) <= 50_000_000   # within 50 ms of its state
-    # q2d_dot (derived: e_p_dot + q̇2 of the answered state, here the previous sample)
+    # q2d_dot: the ControllerState's own field, every message
     e = rrd["/controller/state/q2d_dot/shoulder"]
-    assert N - 20 <= e["rows"] <= N - 1
+    assert e["rows"] == N
     for t, v in by_time(e).items():
-        i = (t - T0_NS) // 1_000_000
-        assert v == pytest.approx(samples[i]["ctl"]["e_p_dot"][0] + samples[i - 1]["velocity"][0], abs=1e-12)
+        assert v == samples[(t - T0_NS) // 1_000_000]["ctl"]["q2d_dot"][0]
     # the arm: every 10th joint state (default arm_every_n)
     assert rrd["/arm/links"]["rows"] == N // 10
     assert rrd["/arm/surface"]["static"] and rrd["/arm"]["static"]
@@ -405,12 +441,12 @@ def test_real_plant_lockstep_every_state_recorded(ros_domain, ros_env, tmp_path,
 
 
 # --------------------------------------------------------------------------- stopping mid-run
-@pytest.mark.parametrize("sig, executor", [(signal.SIGINT, "events"), (signal.SIGTERM, "events"),
-                                           (signal.SIGTERM, "single_threaded")],
-                         ids=["SIGINT", "SIGTERM", "SIGTERM-single_threaded"])
-def test_file_complete_after_signal_mid_run(sig, executor, ros_domain, tmp_path, launch_node):
+@pytest.mark.parametrize("sig, loop", [(signal.SIGINT, "waitset"), (signal.SIGTERM, "waitset"),
+                                       (signal.SIGTERM, "executor")],
+                         ids=["SIGINT", "SIGTERM", "SIGTERM-executor"])
+def test_file_complete_after_signal_mid_run(sig, loop, ros_domain, tmp_path, launch_node):
     rrd = tmp_path / "mid.rrd"
-    rec = launch_node("recorder", *recorder_args(rrd, "-p", f"executor:={executor}"), name="recorder")
+    rec = launch_node("recorder", *recorder_args(rrd, "-p", f"loop:={loop}"), name="recorder")
     probe = RosProbe(ros_domain, "mid_publisher")
     stop = threading.Event()
     try:
