@@ -38,7 +38,7 @@ from .controller_config import CONTROLLER_SCHEMA
 __all__ = ["ControllerNode", "main", "run", "STATE_DEPTH", "COMMAND_DEPTH"]
 
 STATE_DEPTH = 1               # joint_states / contact_wrench subscriptions (reliable, newest only)
-COMMAND_DEPTH = 1000          # publishers: deep writer history so a slow reliable observer loses nothing at 1 kHz
+COMMAND_DEPTH = 10000         # publishers: deep writer history (10 s at 1 kHz) so a starved reliable observer loses nothing
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused states
 WATCHDOG_TICKS = 10           # watchdog checks per state_timeout_s
 WAIT_LOG_S = 1.0              # a state waiting this long for its wrench is logged

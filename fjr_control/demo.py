@@ -1,61 +1,15 @@
 """``make demo``: the closed loop over ROS 2 — plant, controller and recorder as real processes.
 
     source tools/env.sh
-    python -m fjr_control.demo --config config/paper_sane_start.yaml --out out [--mode realtime]
+    python -m fjr_control.demo --config config/tuned.yaml --out out [--mode realtime|lockstep] [--rt-priority 10]
 
-Starts the installed executables (``<prefix of fjr>/lib/fjr/<exe>``, what ``ros2 run fjr
-<exe>`` starts) with ``--ros-args --params-file <config>``:
-
-* ``controller`` (fjr_control/controller_node.py); in realtime mode with ``use_sim_time:=false``
-  (no /clock then);
-* ``recorder`` (fjr_control/recorder_node.py) with ``sink:=save path:=<out>/<run>.rrd`` —
-  optional: if it is missing or does not come up, the demo says so and goes on;
-* ``plant`` (fjr_plant/plant_node.py) last, with ``duration_s``, ``timing_mode`` (the file's, or
-  ``--mode``) and ``start_after_subscribers`` = controller + this monitor (+ recorder).
-
-This process runs a monitor node that subscribes to ``joint_states``, ``contact_wrench``,
-``constraint_state``, ``effort_controller/commands`` and ``controller/state`` (reliable,
-queues deeper than the run, so nothing is lost however late it takes them). Its
-``joint_states`` subscription is made last, once the others are connected: a lockstep
-plant starts the loop only when all ``start_after_subscribers`` are there, so the
-monitor sees state 0 on every topic. When the plant exits (``duration_s`` of sim time),
-the monitor drains its queues, the others are stopped with SIGINT (then SIGTERM,
-SIGKILL after timeouts), and the demo writes
-
-    <out>/<run>.npz        RunData (fjr_control.rundata), one row per state
-    <out>/summary.json     rundata.summary + mode, rates, refusals, deadline misses,
-                           wall_time_s, real_time_factor, process exit codes
-    <out>/<run>.rrd        the recorder's Rerun recording (if it ran)
-    <out>/figures/*.png    fjr_control.figures (if matplotlib is there)
-    <out>/logs/*.log       each node's stdout and stderr
-
-and prints the same table as ``fjr-sim``. ``<run>`` is ``<config stem>_<mode>``.
-
-The recorder and the monitor run at a lower CPU priority (nice +``OBSERVER_NICE``):
-on a small machine four Python processes handling 1 kHz topics compete for the
-cores, and in realtime mode nothing waits for the observers — their deep queues let
-them catch up after the run, while a starved controller would answer late and the
-loop would suffer. In lockstep the loop waits for the controller only.
-
-Rows: one per joint state. ``tau`` is the controller's answer to that state (the
-command computed from it, as in ``fjr-sim``'s sampled mode), ``lam``/``sigma`` the
-plant's (constraint_state), ``force`` the measured wrench, ``x_ee`` the end effector
-at the measured q (forward kinematics of the plant's model). Time ``t`` is the
-controller's: the stamp minus the stamp of its first answered state (in lockstep
-state 0, so t is sim time; in realtime the plant runs on its safe torque until the
-controller's first answer, and the rows before it are dropped — the offset is printed
-and stored as ``controller_start_offset_s``).
-
-Realtime mode: the plant steps on its own wall-clock timer and applies the latest
-command at its next tick, so the loop has (at least) one period of delay that the
-lockstep loop and ``fjr-sim`` do not have; with Python nodes on a small machine the
-controller also skips states (it answers the newest). Expect it to differ from the
-lockstep run; how much depends on the gains and on the machine (the summary says how
-many states went unanswered).
-
-Exit status: 0 when every node behaved (plant exit 0, controller alive to the end and
-exit 0 on SIGINT) and every state was recorded and answered; 1 otherwise (the
-reason is printed); 2 for a bad configuration.
+Starts the installed executables (what ``ros2 run fjr <exe>`` starts) with the config file:
+the controller, the recorder (``.rrd`` and a ROS 2 bag), then the plant, which waits for
+both (``start_after_subscribers``/``start_after_observers``) so the recording holds the run
+from state 0. The recorder is the one observer: the run data (``<run>.npz``), the summary
+(``summary.json``) and the figures are built from its bag. The summary judges the run —
+``ok`` is false and the exit status 1 when the loop diverged, lost a message, or (realtime)
+missed the timing targets — with the reasons; 2 for a bad configuration.
 """
 
 from __future__ import annotations
@@ -78,9 +32,8 @@ __all__ = ["main", "run_demo"]
 
 START_TIMEOUT_S = 30.0        # for a node to come up (imports, compiled code), or state 0 to arrive
 STOP_TIMEOUT_S = 10.0         # after SIGINT, before SIGTERM; and after SIGTERM, before SIGKILL
-DRAIN_TIMEOUT_S = 20.0        # after the plant's exit, for the monitor to take what is queued
 DOMAIN_IDS = range(1, 102)
-OBSERVER_NICE = 10            # recorder and monitor yield the CPU to plant and controller
+OBSERVER_NICE = 10            # the recorder yields the CPU to plant and controller
 
 
 # --------------------------------------------------------------------------- processes
@@ -142,6 +95,12 @@ class Proc:
                 continue
         return self.p.wait()
 
+    def logged(self, text: str) -> bool:
+        try:
+            return text in self.log.read_text(errors="replace")
+        except OSError:
+            return False
+
     def tail(self, lines: int = 15) -> str:
         try:
             text = self.log.read_text(errors="replace").splitlines()
@@ -150,100 +109,44 @@ class Proc:
         return "\n".join(f"    {ln}" for ln in text[-lines:])
 
 
-# --------------------------------------------------------------------------- the monitor
-class Monitor:
-    """An rclpy node in this process that keeps every message of the loop, by stamp."""
+# --------------------------------------------------------------------------- the recording
+class BagData:
+    """The messages of a recorder's bag, by stamp, as the run-data builder wants them."""
 
-    def __init__(self, depth: int):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
+    def __init__(self, path: Path):
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
 
-        from fjr.msg import ConstraintState, ControllerState
-        from geometry_msgs.msg import WrenchStamped
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
-
-        self.context = Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("demo_monitor", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.depth = depth
         self.js: dict[int, object] = {}
-        self.js_first_wall = self.js_last_wall = None
-        self.js_count = 0
         self.wrench: dict[int, object] = {}
         self.cs: dict[int, object] = {}
         self.state: dict[int, object] = {}     # controller answers (OK / SATURATED) by state stamp
         self.state_other: list = []            # REFUSED / STALE messages
         self.state_last = None
         self.commands: list = []
-        self._JointState = JointState
-        sub = self.node.create_subscription
-        self.subs = {
-            "contact_wrench": sub(WrenchStamped, "contact_wrench", self._keep(self.wrench), depth),
-            "constraint_state": sub(ConstraintState, "constraint_state", self._keep(self.cs), depth),
-            "effort_controller/commands": sub(Float64MultiArray, "effort_controller/commands",
-                                              lambda m: self.commands.append(np.array(m.data)), depth),
-            "controller/state": sub(ControllerState, "controller/state", self._on_state, depth),
-        }
-        self._ok = (ControllerState.STATUS_OK, ControllerState.STATUS_SATURATED)
-
-    def subscribe_joint_states(self) -> None:
-        """Last: a lockstep plant counts joint_states subscribers before it starts."""
-        self.subs["joint_states"] = self.node.create_subscription(self._JointState, "joint_states",
-                                                                  self._on_js, self.depth)
-
-    def connected(self, topics) -> bool:
-        return all(self.subs[t].get_publisher_count() >= 1 for t in topics)
-
-    @staticmethod
-    def _ns(msg) -> int:
-        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-    def _keep(self, store: dict):
-        return lambda msg: store.__setitem__(self._ns(msg), msg)
-
-    def _on_js(self, msg) -> None:
-        now = time.monotonic()
-        if self.js_first_wall is None:
-            self.js_first_wall = now
-        self.js_last_wall = now
-        self.js_count += 1
-        self.js[self._ns(msg)] = msg
-
-    def _on_state(self, msg) -> None:
-        self.state_last = msg
-        if msg.status in self._ok:
-            self.state[self._ns(msg)] = msg
-        else:
-            self.state_other.append(msg)
-
-    def spin_until(self, predicate, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while not predicate():
-            left = end - time.monotonic()
-            if left <= 0:
-                return False
-            self.executor.spin_once(timeout_sec=min(left, 0.05))
-        return True
-
-    def spin_for(self, seconds: float) -> None:
-        self.spin_until(lambda: False, seconds)
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        ok = (0, 4)                            # ControllerState.STATUS_OK, STATUS_SATURATED
+        with open(path, "rb") as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            for _schema, channel, _message, msg in reader.iter_decoded_messages(log_time_order=False):
+                topic = channel.topic.rsplit("/", 1)[-1] if channel.topic != "/effort_controller/commands" else "commands"
+                if topic == "commands":
+                    self.commands.append(np.array(msg.data))
+                    continue
+                ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                if topic == "joint_states":
+                    self.js[ns] = msg
+                elif topic == "contact_wrench":
+                    self.wrench[ns] = msg
+                elif topic == "constraint_state":
+                    self.cs[ns] = msg
+                elif topic == "state":
+                    self.state_last = msg
+                    (self.state.__setitem__(ns, msg) if msg.status in ok else self.state_other.append(msg))
 
 
 # --------------------------------------------------------------------------- run data
-def build_run_data(mon: Monitor, pv: dict, cv: dict, mode: str):
-    """RunData from the monitor's messages; (run data, notes dict)."""
+def build_run_data(mon: BagData, pv: dict, cv: dict, mode: str):
+    """RunData from the recorded messages; (run data, notes dict)."""
     from fjr_plant.plant_config import build_plant
 
     from .controller import build_controller
@@ -308,7 +211,46 @@ def build_run_data(mon: Monitor, pv: dict, cv: dict, mode: str):
 
 
 # --------------------------------------------------------------------------- the demo
-def run_demo(config: Path, out: Path, mode: str | None, duration: float, record: bool = True) -> int:
+# realtime targets (issue #7): what a run must hold to be ok
+TARGET_ON_TIME = 0.999        # plant states published ≤ 1 period late, of those due
+TARGET_ANSWERED = 0.995       # states whose command arrived before the next state was due
+BOUNDED_E_P_RAD = 0.1         # |e_p| and |λ̃| over the second half: beyond these the loop diverged
+BOUNDED_LAMBDA_N = 5.0
+JUDGE_AFTER_S = 2.0           # runs shorter than twice this are not judged for divergence (start transient)
+
+
+def judge(s: dict, mode: str, plant_stats: dict | None, rec_stats: dict | None) -> list[str]:
+    """The reasons a run is not ok (empty: ok)."""
+    problems = []
+    half = s.get("second_half")
+    if half:
+        if not (half["max_abs_position_error_rad"] < BOUNDED_E_P_RAD and half["max_abs_force_error_N"] < BOUNDED_LAMBDA_N):
+            problems.append(f"diverged: max |e_p| {half['max_abs_position_error_rad']:.3g} rad, max |λ̃| "
+                            f"{half['max_abs_force_error_N']:.3g} N over the second half (bounded: < "
+                            f"{BOUNDED_E_P_RAD} rad, < {BOUNDED_LAMBDA_N} N)")
+    if rec_stats is not None:
+        missed = {k: m["missed"] for k, m in rec_stats.get("missed", {}).items() if m["missed"]}
+        if missed:
+            problems.append(f"the recorder missed messages (by the publishers' counts): {missed}")
+        if not rec_stats.get("missed"):
+            problems.append("the recorder got nothing to count against")
+    if mode == "realtime" and plant_stats is not None:
+        due = plant_stats["states_due"]
+        on_time = plant_stats["states_on_time"] / due
+        answered = plant_stats["commands_answered_in_time"] / due
+        s["realtime"] = {"states_due": due, "on_time_fraction": on_time, "answered_in_time_fraction": answered,
+                         "late_ticks": plant_stats["late_ticks"], "skipped_states": plant_stats["skipped_states"],
+                         "command_timeouts": plant_stats["timeouts"],
+                         "command_latency_ms": plant_stats["command_latency"], "lateness_ms": plant_stats["lateness"]}
+        if on_time < TARGET_ON_TIME:
+            problems.append(f"{100 * on_time:.2f} % of states on time (target ≥ {100 * TARGET_ON_TIME:.1f} %)")
+        if answered < TARGET_ANSWERED:
+            problems.append(f"{100 * answered:.2f} % of states answered before the next was due "
+                            f"(target ≥ {100 * TARGET_ANSWERED:.1f} %)")
+    return problems
+
+
+def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_priority: int = 0) -> int:
     from fjr_common.params import ParameterError
 
     from .rundata import summary
@@ -325,153 +267,129 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, record:
     out.mkdir(parents=True, exist_ok=True)
     log_dir = out / "logs"
     log_dir.mkdir(exist_ok=True)
-    rrd = out / f"{run}.rrd"
+    rrd, bag = out / f"{run}.rrd", out / f"{run}.mcap"
+    stats = {name: out / "logs" / f"{name}_stats.json" for name in ("plant", "controller", "recorder")}
+    for f in (bag, *stats.values()):
+        f.unlink(missing_ok=True)
     rate = pv["rate_hz"]
-    expected = math.ceil(duration * rate - 1e-9) + 1
     print(f"demo: {config} in {mode} mode, {duration:g} s of sim time at {rate:g} Hz, "
-          f"ROS_DOMAIN_ID={domain}, output in {out}/")
+          f"ROS_DOMAIN_ID={domain}" + (f", SCHED_FIFO {rt_priority} for plant and controller" if rt_priority else "")
+          + f", output in {out}/")
 
-    mon = Monitor(depth=int(expected * 1.5) + 1000)
     procs: dict[str, Proc] = {}
     problems: list[str] = []
-    notes: dict = {}
+    params = ["--ros-args", "--params-file", str(config)]
+    loop = ["-p", f"realtime_priority:={rt_priority}"]
+    t_start = time.monotonic()
     try:
-        params = ["--ros-args", "--params-file", str(config)]
-        ctrl_args = params + (["-p", "use_sim_time:=false"] if mode == "realtime" else [])
-        procs["controller"] = Proc("controller", ctrl_args, log_dir)
-        recorder = None
-        if not record:
-            notes["recorder"] = "not run: --no-recorder"
-        elif executable("recorder").exists() and os.access(executable("recorder"), os.X_OK):
-            recorder = procs["recorder"] = Proc("recorder", params + ["-p", "sink:=save", "-p", f"path:={rrd}"],
-                                                log_dir, nice=OBSERVER_NICE)
-        else:
-            notes["recorder"] = f"not run: {executable('recorder')} is not installed"
-            print(f"demo: recorder {notes['recorder']}; going on without it")
-
-        # the controller up and connected to the monitor
-        need = ["effort_controller/commands", "controller/state"]
-        if not mon.spin_until(lambda: mon.connected(need) or not procs["controller"].running(), START_TIMEOUT_S) \
-                or not procs["controller"].running():
-            print(f"demo: the controller did not come up (exit {procs['controller'].returncode}):\n"
-                  + procs["controller"].tail(), file=sys.stderr)
-            return 2 if procs["controller"].returncode == 2 else 1
-        if recorder is not None:
-            graph = lambda: "recorder" in mon.node.get_node_names()  # noqa: E731
-            if not mon.spin_until(lambda: graph() or not recorder.running(), START_TIMEOUT_S) \
-                    or not recorder.running():
-                rc = recorder.stop()
-                notes["recorder"] = f"not run: it did not come up (exit {rc}), see {recorder.log}"
-                print(f"demo: recorder {notes['recorder']}; going on without it\n{recorder.tail(5)}")
-                procs.pop("recorder")
-                recorder = None
-            else:
-                notes["recorder"] = f"saving {rrd}"
-        subscribers = 2 + (recorder is not None)
-        procs["plant"] = plant = Proc("plant", params + ["-p", f"duration_s:={duration!r}",
-                                                         "-p", f"timing_mode:={mode}",
-                                                         "-p", f"start_after_subscribers:={subscribers}"],
-                                      log_dir)
-        plant_topics = ["contact_wrench", "constraint_state"]
-        if not mon.spin_until(lambda: mon.connected(plant_topics) or not plant.running(), START_TIMEOUT_S):
-            problems.append("the plant's topics did not appear")
-        mon.subscribe_joint_states()
-        os.nice(OBSERVER_NICE)        # the monitor too: plant and controller first (see module doc)
-        t_start = time.monotonic()
-        print(f"demo: nodes up ({', '.join(procs)}); the loop runs ...", flush=True)
-
+        procs["controller"] = Proc("controller", params + loop + ["-p", f"stats_path:={stats['controller']}"]
+                                   + (["-p", "use_sim_time:=false"] if mode == "realtime" else []), log_dir)
+        procs["recorder"] = Proc("recorder", params + ["-p", "sink:=save", "-p", f"path:={rrd}",
+                                                       "-p", f"bag_path:={bag}",
+                                                       "-p", f"stats_path:={stats['recorder']}"],
+                                 log_dir, nice=OBSERVER_NICE)
+        started = {"controller": "gc frozen after start-up", "recorder": "recording "}
+        end = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < end and not all(p.logged(started[n]) for n, p in procs.items()):
+            if any(not p.running() for p in procs.values()):
+                break
+            time.sleep(0.05)
+        for name, p in procs.items():
+            if not p.running() or not p.logged(started[name]):
+                print(f"demo: the {name} did not come up (exit {p.returncode}):\n{p.tail()}", file=sys.stderr)
+                return 2 if p.returncode == 2 else 1
+        procs["plant"] = plant = Proc("plant", params + loop + [
+            "-p", f"duration_s:={duration!r}", "-p", f"timing_mode:={mode}", "-p", "start_after_subscribers:=2",
+            "-p", "start_after_observers:=1", "-p", f"stats_path:={stats['plant']}"], log_dir)
+        print("demo: nodes up (controller, recorder, plant); the loop runs ...", flush=True)
         timeout = START_TIMEOUT_S + 30.0 * duration       # generous: a loaded 2-core machine
-        if not mon.spin_until(lambda: not plant.running() or any(not p.running() for p in procs.values()),
-                              timeout):
+        try:
+            plant.p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
             problems.append(f"the plant did not finish within {timeout:g} s")
         for name, p in procs.items():
             if name != "plant" and not p.running():
                 problems.append(f"{name} exited early with {p.returncode}:\n{p.tail()}")
-        if plant.running() and not problems:
-            mon.spin_until(lambda: not plant.running(), timeout)
-        loop_wall = (mon.js_last_wall or time.monotonic()) - (mon.js_first_wall or t_start)
-
-        # take what is still queued: every state answered and its messages in
-        def complete():
-            last = max(mon.js) if mon.js else -1
-            return (len(mon.js) >= expected and last in mon.cs and last in mon.state
-                    and len(mon.state) >= len(mon.js) - 1)
-        mon.spin_until(complete, DRAIN_TIMEOUT_S)
-        mon.spin_for(0.2)
     except KeyboardInterrupt:
         problems.append("interrupted")
-        loop_wall = math.nan
     finally:
         codes = {}
         for name in ("plant", "controller", "recorder"):
             if name in procs:
                 codes[name] = procs[name].stop()
-        mon.spin_for(0.1)
-
-    if codes.get("plant") != 0:
-        problems.append(f"plant exited with {codes.get('plant')}:\n{procs['plant'].tail()}")
-    if codes.get("controller") != 0:
-        problems.append(f"controller exited with {codes.get('controller')}:\n{procs['controller'].tail()}")
-    if "recorder" in procs and codes.get("recorder") != 0:
-        notes["recorder"] = f"exited with {codes['recorder']} (see {procs['recorder'].log})"
-
-    rd, rnotes = build_run_data(mon, pv, cv, mode)
-    notes.update(rnotes)
-    warnings: list[str] = []
+    wall = time.monotonic() - t_start
+    for name in ("plant", "controller", "recorder"):
+        if codes.get(name) != 0:
+            problems.append(f"{name} exited with {codes.get(name)}:\n{procs[name].tail()}")
+    loaded = {}
+    for name, f in stats.items():
+        try:
+            loaded[name] = json.loads(f.read_text())
+        except (OSError, ValueError):
+            loaded[name] = None
+            problems.append(f"{name}: no stats ({f})")
+    if not bag.exists():
+        problems.append(f"no bag was recorded ({bag})")
+        print("demo: FAILED:\n  " + "\n  ".join(problems), file=sys.stderr)
+        return 1
+    data = BagData(bag)
+    rd, notes = build_run_data(data, pv, cv, mode)
     if rd.size == 0:
         problems.append("no samples: the controller answered no state")
-    else:
-        # every state from the controller's first answer to the plant's last one, answered, in order.
-        # Lockstep guarantees it; a realtime loop on a busy machine may skip states (the controller
-        # answers the newest) and an observer may miss some: reported, not a failure.
-        first = min(mon.state)
-        final = round((expected - 1) / rate * 1e9)
-        want = round((final - first) * rate * 1e-9) + 1
-        short = []
-        if rd.size != want or max(mon.js) != final:
-            short.append(f"{rd.size} states recorded from the controller's first answer on, expected {want}")
+    elif mode == "lockstep":
         if notes.get("unanswered_states"):
-            short.append(f"{notes['unanswered_states']} states without a controller answer")
-        if mode == "lockstep":
-            problems += short
-            if first != 0:
-                problems.append(f"lockstep: the controller's first answer is to the state at {first * 1e-9:g} s")
-        else:
-            warnings += short
-
-    last_cs = mon.cs[max(mon.cs)] if mon.cs else None
-    last_st = mon.state_last
+            problems.append(f"lockstep: {notes['unanswered_states']} states without a controller answer")
+        if min(data.state) != 0:
+            problems.append(f"lockstep: the controller's first answer is to the state at {min(data.state) * 1e-9:g} s")
+    last_cs = data.cs[max(data.cs)] if data.cs else None
+    last_st = data.state_last
     plant_refused = int(last_cs.refused_commands) if last_cs is not None else 0
     ctrl_refused = int(last_st.refused_states) if last_st is not None else 0
     deadline = int(last_st.deadline_misses) if last_st is not None else 0
-    sim_span = float(rd["t"][-1]) if rd.size else 0.0
-    extra = {"wall_time_s": loop_wall, "real_time_factor": sim_span / loop_wall if loop_wall > 0 else math.nan,
-             "config": str(config), "run": run, "ros_domain_id": domain,
+    ps, cst = loaded["plant"], loaded["controller"]
+    extra = {"wall_time_s": wall, "real_time_factor": (float(rd["t"][-1]) / wall) if rd.size else math.nan,
+             "config": str(config), "run": run, "ros_domain_id": domain, "rt_priority": rt_priority,
              "plant_refused_commands": plant_refused, "controller_refused_states": ctrl_refused,
              "plant_command_timeouts": int(last_cs.command_timeouts) if last_cs is not None else 0,
              "controller_stale_events": int(last_st.stale_events) if last_st is not None else 0,
-             "commands_received": len(mon.commands),
-             "commands_finite": bool(all(np.isfinite(c).all() for c in mon.commands)),
-             "exit_codes": codes, **notes}
+             "commands_recorded": len(data.commands),
+             "commands_finite": bool(all(np.isfinite(c).all() for c in data.commands)),
+             "exit_codes": codes, "stats": loaded, **notes}
     if not extra["commands_finite"]:
         problems.append("a non-finite command was published")
     s = summary(rd, mode=mode, control_rate_hz=rate, refused_messages=plant_refused + ctrl_refused,
                 deadline_misses=deadline, extra=extra) if rd.size else {"mode": mode, **extra}
+    if rd.size and rd["t"][-1] >= 2 * JUDGE_AFTER_S:
+        t = rd["t"]
+        half = t >= t[-1] / 2                      # the second half, once past the start transient
+        e_p = np.abs(rd["q2d_task"] - rd["q2"])[half]
+        e_l = np.abs(rd["lamd_task"] - rd["lam"])[half]
+        s["second_half"] = {"max_abs_position_error_rad": float(np.nanmax(e_p)) if np.isfinite(e_p).all() else math.inf,
+                            "max_abs_force_error_N": float(np.nanmax(e_l)) if np.isfinite(e_l).all() else math.inf}
+    problems += judge(s, mode, ps, loaded["recorder"])
     s["ok"] = not problems
     s["problems"] = problems
-    s["warnings"] = warnings
     npz = rd.save(out / f"{run}.npz")
     (out / "summary.json").write_text(json.dumps(s, indent=2, default=str) + "\n")
-    mon.close()
 
     if rd.size:
         print(format_table([s]))
-        print(f"{mode}: {notes['states']} states, {notes['answered']} answered, refused {plant_refused} "
+        print(f"{mode}: {notes['states']} states recorded, {notes['answered']} answered, refused {plant_refused} "
               f"commands (plant) + {ctrl_refused} states (controller), {deadline} deadline misses, "
-              f"{extra['plant_command_timeouts']} lockstep timeouts; controller started at plant t = "
-              f"{notes.get('controller_start_offset_s', math.nan):.3f} s")
-    print(f"wrote {out / 'summary.json'}, {npz}" + (f", {rrd}" if rrd.exists() else ""))
-    print(f"recorder: {notes.get('recorder', 'not run')}")
+              f"{extra['plant_command_timeouts']} command timeouts")
+    if "realtime" in s:
+        r = s["realtime"]
+        lat = r["command_latency_ms"] or {}
+        print(f"realtime: {100 * r['on_time_fraction']:.2f} % of {r['states_due']} states on time, "
+              f"{100 * r['answered_in_time_fraction']:.2f} % answered before the next was due, {r['late_ticks']} late "
+              f"ticks ({r['skipped_states']} states integrated without being published); state stamp → command at "
+              f"the plant p50 {lat.get('p50_ms', math.nan):.3f} / p99 {lat.get('p99_ms', math.nan):.3f} / max "
+              f"{lat.get('max_ms', math.nan):.3f} ms")
+    rs = loaded["recorder"]
+    if rs is not None:
+        print("recorder: " + ", ".join(f"{k} {m['received']}/{m['published']}" for k, m in rs.get("missed", {}).items())
+              + " (received/published)")
+    print(f"wrote {out / 'summary.json'}, {npz}, {bag}" + (f", {rrd}" if rrd.exists() else ""))
     try:
         from .figures import make_figures
     except ImportError as e:
@@ -483,8 +401,7 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, record:
                 print(f"figures: {len(paths)} PNGs in {out / 'figures'}")
             except Exception as e:  # figures are optional: report and go on
                 print(f"figures: failed ({type(e).__name__}: {e})")
-    for w in warnings:
-        print(f"demo: note: {w}")
+    print(f"demo: ok: {s['ok']}")
     if problems:
         print("demo: FAILED:\n  " + "\n  ".join(problems), file=sys.stderr)
         return 1
@@ -493,14 +410,15 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, record:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m fjr_control.demo", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", default="config/paper_sane_start.yaml", help="parameter file (plant + controller)")
+    ap.add_argument("--config", default="config/tuned.yaml", help="parameter file (plant + controller)")
     ap.add_argument("--out", default="out", help="output folder (default out/)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
                     help="the plant's timing_mode (default: the file's)")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds (default 10)")
-    ap.add_argument("--no-recorder", action="store_true", help="run without the Rerun recorder")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="SCHED_FIFO priority for plant and controller (0 = normal scheduling; needs root)")
     a = ap.parse_args(argv)
-    return run_demo(Path(a.config), Path(a.out), a.mode, a.duration, record=not a.no_recorder)
+    return run_demo(Path(a.config), Path(a.out), a.mode, a.duration, a.rt_priority)
 
 
 if __name__ == "__main__":

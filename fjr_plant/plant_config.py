@@ -106,8 +106,8 @@ PLANT_SCHEMA = Schema("plant", [
           "Lockstep: wall time to wait for the answer to a state before advancing on the safe torque.",
           min=1e-3, max=60.0, unit="s"),
     Param("start_after_subscribers", "int", 1,
-          "Wait until joint_states has this many subscribers (the controller, a recorder) before "
-          "publishing state 0 (both timing modes).", min=0, max=100),
+          "Wait until joint_states and contact_wrench each have this many subscribers (the controller, "
+          "a recorder) before publishing state 0 (both timing modes).", min=0, max=100),
     Param("start_after_observers", "int", 0,
           "Also wait until constraint_state has this many subscribers (a recorder: set 1 so that the "
           "recording holds the run from state 0).", min=0, max=100),

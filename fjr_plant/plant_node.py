@@ -42,8 +42,8 @@ from .simulator import build_outputs
 
 __all__ = ["PlantNode", "main", "run", "PUBLISHER_DEPTH", "COMMAND_DEPTH", "EXIT_BAD_PARAMETERS"]
 
-PUBLISHER_DEPTH = 1000        # state publishers (reliable); /clock too. Deep writer history: with
-                              # keep-last 10 a slow reliable reader (a recorder) lost samples at 1 kHz
+PUBLISHER_DEPTH = 10000       # state publishers (reliable); /clock too. Deep writer history (10 s at 1 kHz):
+                              # a starved reliable reader (a recorder) lost samples with 10, and with 1000
 COMMAND_DEPTH = 10            # effort_controller/commands subscription (reliable)
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused commands
 SUBSCRIBER_POLL_S = 0.02      # how often to look for subscribers before state 0
@@ -339,7 +339,7 @@ class PlantNode(Node):
     def _subscribers_ready(self) -> bool:
         v = self.values
         n = v["start_after_subscribers"]
-        return (self._js_pub.get_subscription_count() >= n
+        return (self._js_pub.get_subscription_count() >= n and self._wrench_pub.get_subscription_count() >= n
                 and self._cs_pub.get_subscription_count() >= v["start_after_observers"])
 
     def _spin_realtime(self) -> None:

@@ -128,6 +128,7 @@ def test_lockstep_with_the_plant_matches_the_offline_loop(launch_node, probe):
     duration = 2.0
     # queues deeper than the run: the middleware keeps every sample however late we take it
     js = probe.subscribe(JointState, "joint_states", depth=5000)
+    probe.subscribe(WrenchStamped, "contact_wrench", depth=5000)
     cmds = probe.subscribe(Float64MultiArray, "effort_controller/commands", depth=5000)
     st = probe.subscribe(ControllerState, "controller/state", depth=5000)
     t0 = time.monotonic()

@@ -96,10 +96,18 @@ class TestRealtime:
         print(f"\nrealtime plant at 200 Hz: measured {rate:.1f} Hz over {t1 - t0:.2f} s")
         assert 170.0 <= rate <= 230.0, rate
 
-        # every state, in order, one sim period apart: stamps are sim time k·dt
+        # in order, on the sim-time grid k·dt; a gap is a late tick that integrated the missed
+        # periods, and the plant counts every such state in constraint_state.skipped_states
         stamps = np.array([stamp_ns(m) for m in js.msgs])
-        assert np.all(np.diff(stamps) == 5_000_000), np.unique(np.diff(stamps))
+        gaps = np.diff(stamps)
+        assert np.all(gaps > 0) and np.all(gaps % 5_000_000 == 0), np.unique(gaps)
         assert stamps[0] % 5_000_000 == 0
+        by_stamp = {stamp_ns(m): m for m in cs.msgs}
+        first, last = by_stamp.get(stamps[0]), by_stamp.get(stamps[-1])
+        if first is not None and last is not None:
+            assert last.skipped_states - first.skipped_states == int((gaps // 5_000_000 - 1).sum())
+            assert last.sequence - first.sequence == len(stamps) - 1     # one sequence number per state
+        print(f"late ticks in the window: {int((gaps > 5_000_000).sum())} of {len(gaps)}")
         for m in js.msgs:
             assert list(m.name) == NAMES
             assert len(m.position) == len(m.velocity) == len(m.effort) == 4
@@ -130,6 +138,7 @@ class TestRealtime:
         good = hold + np.array([0.3, -0.2])
         pub = probe.publisher(Float64MultiArray, "effort_controller/commands")
         js = probe.subscribe(JointState, "joint_states")
+        probe.subscribe(WrenchStamped, "contact_wrench")
         cs = probe.subscribe(ConstraintState, "constraint_state")
         assert probe.wait_for_subscribers(pub, 1, START_TIMEOUT), realtime_plant.log_tail()
         assert probe.spin_until(lambda: len(cs) > 0, START_TIMEOUT)
@@ -180,6 +189,7 @@ class Lockstep:
         self.pub = probe.publisher(Float64MultiArray, f"{ns}effort_controller/commands")
         self.cs = probe.subscribe(ConstraintState, f"{ns}constraint_state")
         self.clock = probe.subscribe(Clock, "/clock")
+        self.wrench = probe.subscribe(WrenchStamped, f"{ns}contact_wrench")   # a controller reads both
         self.js = probe.subscribe(JointState, f"{ns}joint_states", self._on_state)
 
     def _on_state(self, msg):
@@ -325,6 +335,7 @@ def call(probe: RosProbe, srv_type, name: str, request, timeout: float = 10.0):
 
 def test_namespace_remap_and_parameters(launch_node, probe):
     js = probe.subscribe(JointState, "/robot1/js")
+    probe.subscribe(WrenchStamped, "/robot1/contact_wrench")   # the plant starts when both have a reader
     plant = launch_node("plant", *plant_args(ros_args=["-r", "__ns:=/robot1", "-r", "joint_states:=js"]))
     # lockstep: the plant counted the subscriber on the remapped topic and sent state 0
     assert probe.spin_until(lambda: len(js) > 0, START_TIMEOUT), plant.log_tail()

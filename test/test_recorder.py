@@ -23,6 +23,8 @@ import numpy as np
 import pytest
 
 from conftest import NodeProcess, RosProbe
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
 
 pytestmark = [pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"),
               pytest.mark.filterwarnings("ignore:RRD file has no footer")]
@@ -403,6 +405,7 @@ def test_real_plant_lockstep_every_state_recorded(ros_domain, ros_env, tmp_path,
             sent_cmd.append(tau)
             sent_ctl.append(ctl)
 
+        probe.subscribe(WrenchStamped, "contact_wrench")   # the plant starts when both have their readers
         states = probe.subscribe(JointState, "joint_states", answer)
         assert probe.spin_until(lambda: plant.returncode is not None, 30), plant.log_tail()
         assert plant.returncode == 0, plant.log_tail()
@@ -501,6 +504,7 @@ def test_bad_sink_parameters_exit_2_and_the_plant_keeps_publishing(ros_domain, r
     plant = launch_node("plant", name="plant")          # realtime, runs until stopped
     probe = RosProbe(ros_domain, "watcher")
     try:
+        probe.subscribe(WrenchStamped, "contact_wrench")
         states = probe.subscribe(JointState, "joint_states")
         assert probe.spin_until(lambda: len(states) > 50, 20), plant.log_tail()
         before, t0 = len(states), time.monotonic()
