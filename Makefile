@@ -105,7 +105,14 @@ distclean: clean
 # Benchmarks: figures, not tests (bench/README.md). Each prints a table and writes
 # bench/results/<name>.json, where the README's figures come from.
 BENCH_RECORDER_SECONDS ?= 60
-.PHONY: bench study
+.PHONY: bench study bench-realtime
+# The realtime loop over ROS 2 (issue #7): 5 runs × 60 s at 1 kHz, with and without SCHED_FIFO, the
+# lockstep reference and an echo baseline; ~17 min. Writes bench/results/realtime.json.
+RT_RUNS ?= 5
+RT_SECONDS ?= 60
+bench-realtime: build
+	@source tools/env.sh && python bench/bench_realtime.py --runs $(RT_RUNS) --seconds $(RT_SECONDS)
+
 bench: build
 	@echo "==> bench: plant, controller, delay tolerance, recorder ($(BENCH_RECORDER_SECONDS) s)"
 	@source tools/env.sh && python bench/bench_plant.py && python bench/bench_controller.py \

@@ -66,10 +66,10 @@ def executable(exe: str) -> Path:
 class Proc:
     """One node process, in its own session, output in <out>/logs/<name>.log."""
 
-    def __init__(self, name: str, args: list[str], log_dir: Path, *, nice: int = 0):
+    def __init__(self, name: str, args: list[str], log_dir: Path, *, nice: int = 0, cmd: list[str] | None = None):
         self.name = name
         self.log = log_dir / f"{name}.log"
-        self.cmd = [str(executable(name)), *args]
+        self.cmd = [*(cmd or [str(executable(name))]), *args]
         env = dict(os.environ, PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
         with open(self.log, "wb") as fh:
             self.p = subprocess.Popen(self.cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
@@ -94,6 +94,15 @@ class Proc:
             except subprocess.TimeoutExpired:
                 continue
         return self.p.wait()
+
+    def usage(self) -> tuple[float, float]:
+        """(CPU seconds of the process so far, all threads; resident memory in MB)."""
+        try:
+            stat = Path(f"/proc/{self.p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            rss = int(Path(f"/proc/{self.p.pid}/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+        except (OSError, IndexError, ValueError):
+            return math.nan, math.nan
+        return (int(stat[11]) + int(stat[12])) / os.sysconf("SC_CLK_TCK"), rss / 1e6
 
     def logged(self, text: str) -> bool:
         try:
@@ -250,7 +259,13 @@ def judge(s: dict, mode: str, plant_stats: dict | None, rec_stats: dict | None) 
     return problems
 
 
-def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_priority: int = 0) -> int:
+USAGE_FROM_S = 10.0           # CPU and memory are measured from this wall time after the plant's start
+
+
+def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_priority: int = 0, *,
+             controller_cmd: list[str] | None = None) -> int:
+    """The demo (module docstring); ``controller_cmd`` replaces the controller executable (the
+    realtime bench's echo baseline)."""
     from fjr_common.params import ParameterError
 
     from .rundata import summary
@@ -283,7 +298,8 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
     t_start = time.monotonic()
     try:
         procs["controller"] = Proc("controller", params + loop + ["-p", f"stats_path:={stats['controller']}"]
-                                   + (["-p", "use_sim_time:=false"] if mode == "realtime" else []), log_dir)
+                                   + (["-p", "use_sim_time:=false"] if mode == "realtime" else []), log_dir,
+                                   cmd=controller_cmd)
         procs["recorder"] = Proc("recorder", params + ["-p", "sink:=save", "-p", f"path:={rrd}",
                                                        "-p", f"bag_path:={bag}",
                                                        "-p", f"stats_path:={stats['recorder']}"],
@@ -303,15 +319,32 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
             "-p", "start_after_observers:=1", "-p", f"stats_path:={stats['plant']}"], log_dir)
         print("demo: nodes up (controller, recorder, plant); the loop runs ...", flush=True)
         timeout = START_TIMEOUT_S + 30.0 * duration       # generous: a loaded 2-core machine
-        try:
-            plant.p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            problems.append(f"the plant did not finish within {timeout:g} s")
+        t_plant = time.monotonic()
+        first = last = None                                # (wall, {name: (cpu s, rss MB)})
+        while plant.running():
+            now = time.monotonic()
+            if now - t_plant > timeout:
+                problems.append(f"the plant did not finish within {timeout:g} s")
+                break
+            if now - t_plant >= USAGE_FROM_S:
+                sample = (now, {n: p.usage() for n, p in procs.items()})
+                first = first or sample
+                last = sample
+            time.sleep(0.25)
+        usage = {}
+        if first is not None and last is not None and last[0] > first[0]:
+            span = last[0] - first[0]
+            for n in procs:
+                usage[n] = {"cpu_cores": (last[1][n][0] - first[1][n][0]) / span,
+                            "cpu_ms_per_period": (last[1][n][0] - first[1][n][0]) / span * 1e3 / rate,
+                            f"rss_mb_at_{USAGE_FROM_S:g}s": first[1][n][1], "rss_mb_at_end": last[1][n][1],
+                            "window_s": [first[0] - t_plant, last[0] - t_plant]}
         for name, p in procs.items():
             if name != "plant" and not p.running():
                 problems.append(f"{name} exited early with {p.returncode}:\n{p.tail()}")
     except KeyboardInterrupt:
         problems.append("interrupted")
+        usage = {}
     finally:
         codes = {}
         for name in ("plant", "controller", "recorder"):
@@ -354,11 +387,13 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
              "controller_stale_events": int(last_st.stale_events) if last_st is not None else 0,
              "commands_recorded": len(data.commands),
              "commands_finite": bool(all(np.isfinite(c).all() for c in data.commands)),
-             "exit_codes": codes, "stats": loaded, **notes}
+             "exit_codes": codes, "stats": loaded, "processes": usage, **notes}
     if not extra["commands_finite"]:
         problems.append("a non-finite command was published")
+    from .rundata import WINDOWS
+    windows = WINDOWS + (((5.0, duration),) if duration > 10 else ())    # and [5, end] for long runs
     s = summary(rd, mode=mode, control_rate_hz=rate, refused_messages=plant_refused + ctrl_refused,
-                deadline_misses=deadline, extra=extra) if rd.size else {"mode": mode, **extra}
+                deadline_misses=deadline, extra=extra, windows=windows) if rd.size else {"mode": mode, **extra}
     if rd.size and rd["t"][-1] >= 2 * JUDGE_AFTER_S:
         t = rd["t"]
         half = t >= t[-1] / 2                      # the second half, once past the start transient
@@ -389,6 +424,9 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
     if rs is not None:
         print("recorder: " + ", ".join(f"{k} {m['received']}/{m['published']}" for k, m in rs.get("missed", {}).items())
               + " (received/published)")
+    if usage:
+        print("processes: " + ", ".join(f"{n} {u['cpu_cores']:.2f} cores, {u['rss_mb_at_end']:.0f} MB" for n, u in usage.items())
+              + f" (total {sum(u['cpu_cores'] for u in usage.values()):.2f} cores)")
     print(f"wrote {out / 'summary.json'}, {npz}, {bag}" + (f", {rrd}" if rrd.exists() else ""))
     try:
         from .figures import make_figures

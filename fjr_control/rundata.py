@@ -81,14 +81,14 @@ class RunData:
 
 
 def summary(rd: RunData, *, mode: str, control_rate_hz: float, refused_messages: int = 0,
-            deadline_misses: int = 0, extra: dict | None = None) -> dict:
+            deadline_misses: int = 0, extra: dict | None = None, windows=WINDOWS) -> dict:
     t = rd["t"]
     e_p = rd["q2d_task"] - rd["q2"]
     e_lam = rd["lamd_task"] - rd["lam"]
     tau = rd["tau"]
     out = {"mode": mode, "control_rate_hz": float(control_rate_hz),
            "duration_s": float(t[-1] - t[0]) if len(t) else 0.0, "samples": int(len(t))}
-    for lo, hi in WINDOWS:
+    for lo, hi in windows:
         sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
         key = f"[{lo:g},{hi:g}]"
         if not np.any(sel):

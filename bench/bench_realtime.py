@@ -1,0 +1,178 @@
+"""Realtime 1 kHz over ROS 2: plant + controller + recorder, runs in a row, against the targets.
+
+    source tools/env.sh && python bench/bench_realtime.py [--runs 5] [--seconds 60]
+
+Per run: the demo's runner (fjr_control/demo.py) in realtime mode on ``config/tuned.yaml``,
+with and without SCHED_FIFO for plant and controller; in the same invocation the lockstep
+run of the same config (the tracking reference) and a minimal **echo** node in the
+controller's place — the same messages in and out, QoS and wait-set loop, no law — whose
+state-stamp → command latency at the plant is the floor the controller is compared with.
+Writes bench/results/realtime.json (the README table comes from it) and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import write_results  # noqa: E402
+
+from fjr_control.demo import run_demo  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ECHO = r'''
+import sys, rclpy
+from rclpy.node import Node
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from fjr_common.interfaces import command_stamp_label
+from fjr_common.rt_loop import Loop, apply_realtime, freeze_gc
+
+# The minimal answer to each state: the controller's messages, QoS (reliable, depth 1 in,
+# 10000 out) and loop (wait set woken by the joint state, wrench taken with it), no law.
+argv = sys.argv
+prio = 0
+for a, b in zip(argv, argv[1:]):
+    if a == "-p" and b.startswith("realtime_priority:="):
+        prio = int(b.split("=", 1)[1])
+rclpy.init(args=argv)
+node = Node("controller", allow_undeclared_parameters=True, automatically_declare_parameters_from_overrides=True)
+loop = Loop(node, "waitset")
+pub = node.create_publisher(Float64MultiArray, "effort_controller/commands", 10000)
+cmd = Float64MultiArray(data=[0.0, 0.0])
+dim = MultiArrayDimension(label="", size=2, stride=2)
+cmd.layout.dim = [dim]
+wr = {"f": None}
+def on_wrench(m):
+    wr["f"] = m
+def on_state(m):
+    s = m.header.stamp
+    dim.label = command_stamp_label(s.sec * 1_000_000_000 + s.nanosec)
+    cmd.data = [m.effort[2], m.effort[3]]      # hold the rotors: τ = K (q_m − q), the plant's own effort
+    pub.publish(cmd)
+loop.subscribe(WrenchStamped, "contact_wrench", on_wrench, 1, wakes=False)
+loop.subscribe(JointState, "joint_states", on_state, 1)
+print("echo: " + apply_realtime(prio) + ", gc frozen after start-up", flush=True)
+freeze_gc()
+try:
+    while loop.ok():
+        loop.spin_once(0.01)
+except (KeyboardInterrupt, Exception):
+    pass
+'''
+
+
+def one(config: Path, mode: str, seconds: float, prio: int, work: Path, tag: str, echo: Path | None = None) -> dict:
+    out = work / tag
+    code = run_demo(config, out, mode, seconds, prio,
+                    controller_cmd=[sys.executable, str(echo)] if echo is not None else None)
+    s = json.loads((out / "summary.json").read_text())
+    s["exit_code"] = code
+    return s
+
+
+def row(s: dict) -> dict:
+    """What the table and the targets need from one run's summary."""
+    w = next((v for k, v in s.items() if k.startswith("[5,") and k != "[5,10]" and v), None) or s.get("[5,10]") or {}
+    rt = s.get("realtime", {})
+    rec = (s.get("stats") or {}).get("recorder") or {}
+    missed = {k: m["missed"] for k, m in rec.get("missed", {}).items()}
+    procs = s.get("processes", {})
+    return {"ok": s.get("ok"), "problems": s.get("problems"),
+            "max_abs_position_error_rad": w.get("max_abs_position_error_rad"),
+            "max_abs_force_error_N": w.get("max_abs_force_error_N"),
+            "torque_total_variation_Nm_per_s": w.get("torque_total_variation_Nm_per_s"),
+            "on_time_fraction": rt.get("on_time_fraction"), "answered_in_time_fraction": rt.get("answered_in_time_fraction"),
+            "late_ticks": rt.get("late_ticks"), "command_timeouts": rt.get("command_timeouts"),
+            "command_latency_ms": rt.get("command_latency_ms"), "recorder_missed": missed,
+            "processes": procs, "cpu_total_cores": sum(p["cpu_cores"] for p in procs.values()) if procs else None}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default=str(ROOT / "config" / "tuned.yaml"))
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--priorities", default="10,0", help="SCHED_FIFO priorities to run (0 = none)")
+    a = ap.parse_args(argv)
+    config = Path(a.config)
+    from fjr_common.params import load_yaml_section
+    from fjr_plant.plant_config import PLANT_SCHEMA
+
+    work = Path(tempfile.mkdtemp(prefix="fjr-bench-rt-"))
+    t0 = time.time()
+    result: dict = {"config": str(config), "seconds": a.seconds, "runs": a.runs, "rate_hz":
+                    PLANT_SCHEMA.validate(load_yaml_section(config, "plant"))["rate_hz"]}
+    lock = one(config, "lockstep", a.seconds, 0, work, "lockstep")
+    result["lockstep"] = row(lock)
+    echo = work / "echo.py"
+    echo.write_text(ECHO)
+    result["echo"] = {}
+    result["realtime"] = {}
+    for prio in [int(p) for p in a.priorities.split(",")]:
+        key = f"sched_fifo_{prio}" if prio else "normal"
+        result["echo"][key] = row(one(config, "realtime", min(a.seconds, 30.0), prio, work, f"echo_{key}", echo))
+        result["realtime"][key] = [row(one(config, "realtime", a.seconds, prio, work, f"rt_{key}_{i}"))
+                                   for i in range(a.runs)]
+    result["wall_s"] = time.time() - t0
+    # targets
+    L = result["lockstep"]
+    targets = {}
+    for key, runs in result["realtime"].items():
+        e99 = (result["echo"][key]["command_latency_ms"] or {}).get("p99_ms")
+        t = {
+            "divergences": sum(not (r["max_abs_position_error_rad"] or 9) < 0.1 for r in runs),
+            "tracking_ratio_e_p": max(r["max_abs_position_error_rad"] / L["max_abs_position_error_rad"] for r in runs),
+            "tracking_ratio_lambda": max(r["max_abs_force_error_N"] / L["max_abs_force_error_N"] for r in runs),
+            "tv_ratio": max(max(np.divide(r["torque_total_variation_Nm_per_s"], L["torque_total_variation_Nm_per_s"]))
+                            for r in runs),
+            "on_time_min": min(r["on_time_fraction"] for r in runs),
+            "answered_in_time_min": min(r["answered_in_time_fraction"] for r in runs),
+            "latency_p99_ms_max": max(r["command_latency_ms"]["p99_ms"] for r in runs),
+            "echo_latency_p99_ms": e99,
+            "recorder_missed_total": sum(sum(r["recorder_missed"].values()) for r in runs),
+            "cpu_total_cores_max": max(r["cpu_total_cores"] for r in runs),
+        }
+        t["latency_ratio_to_echo"] = t["latency_p99_ms_max"] / e99 if e99 else None
+        t["met"] = {"divergences": t["divergences"] == 0, "tracking": t["tracking_ratio_e_p"] <= 1.2
+                    and t["tracking_ratio_lambda"] <= 1.2, "tv": t["tv_ratio"] <= 2.0,
+                    "on_time": t["on_time_min"] >= 0.999, "answered": t["answered_in_time_min"] >= 0.995,
+                    "latency": t["latency_ratio_to_echo"] is not None and t["latency_ratio_to_echo"] <= 1.2,
+                    "recorder": t["recorder_missed_total"] == 0, "cpu": t["cpu_total_cores_max"] <= 1.2}
+        targets[key] = t
+    result["targets"] = targets
+    path = write_results("realtime", result)
+    print(f"\nrealtime bench: {a.runs} × {a.seconds:g} s at {result['rate_hz']:g} Hz, {config.name}; "
+          f"lockstep max|e_p| {L['max_abs_position_error_rad']:.3e} rad, max|λ̃| {L['max_abs_force_error_N']:.3e} N")
+    hdr = (f"{'scheduling':<14} {'run':>3} {'max|e_p|':>10} {'max|λ̃|':>9} {'TV':>11} {'on time':>8} {'answered':>9} "
+           f"{'lat p50/p99/max ms':>20} {'missed':>6} {'CPU cores (p/c/r)':>20} {'RSS MB end':>14}")
+    print(hdr)
+    for key, runs in result["realtime"].items():
+        for i, r in enumerate(runs):
+            lat = r["command_latency_ms"] or {}
+            pr = r["processes"]
+            cpu = "/".join(f"{pr[n]['cpu_cores']:.2f}" for n in ("plant", "controller", "recorder") if n in pr)
+            rss = "/".join(f"{pr[n]['rss_mb_at_end']:.0f}" for n in ("plant", "controller", "recorder") if n in pr)
+            tv = "/".join(f"{x:.1f}" for x in r["torque_total_variation_Nm_per_s"] or [])
+            print(f"{key:<14} {i:>3} {r['max_abs_position_error_rad'] or float('nan'):>10.3e} "
+                  f"{r['max_abs_force_error_N'] or float('nan'):>9.2e} {tv:>11} {100 * r['on_time_fraction']:>7.2f}% "
+                  f"{100 * r['answered_in_time_fraction']:>8.2f}% {lat.get('p50_ms', 0):>6.3f}/{lat.get('p99_ms', 0):.3f}/"
+                  f"{lat.get('max_ms', 0):.2f} {sum(r['recorder_missed'].values()):>6} {cpu:>20} {rss:>14}")
+        e = result["echo"][key]["command_latency_ms"] or {}
+        print(f"{key:<14} echo latency p50/p99/max {e.get('p50_ms', 0):.3f}/{e.get('p99_ms', 0):.3f}/{e.get('max_ms', 0):.2f} ms; "
+              f"targets met: {targets[key]['met']}")
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
