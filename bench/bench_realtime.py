@@ -48,6 +48,8 @@ rclpy.init(args=argv)
 node = Node("controller", allow_undeclared_parameters=True, automatically_declare_parameters_from_overrides=True)
 loop = Loop(node, "waitset")
 pub = node.create_publisher(Float64MultiArray, "effort_controller/commands", 10000)
+from fjr.msg import ControllerState
+state_pub = node.create_publisher(ControllerState, "~/state", 10000)   # matched by the recorder, never used
 cmd = Float64MultiArray(data=[0.0, 0.0])
 dim = MultiArrayDimension(label="", size=2, stride=2)
 cmd.layout.dim = [dim]

@@ -8,7 +8,7 @@ a plant or driver pairs commands with states by it, and a consumer that reads on
 
 from __future__ import annotations
 
-__all__ = ["command_stamp_label", "parse_command_stamp", "stamp_ns"]
+__all__ = ["command_stamp_label", "parse_command_stamp", "parse_stamp_label", "stamp_ns"]
 
 _STAMP_PREFIX = "answers "
 
@@ -27,12 +27,16 @@ def command_stamp_label(ns: int) -> str:
 def parse_command_stamp(layout) -> int | None:
     """The answered state's stamp (ns) from a command's ``layout``, or None (no, or a foreign, label)."""
     dims = layout.dim
-    if not dims:
-        return None
-    label = dims[0].label
+    return parse_stamp_label(dims[0].label) if dims else None
+
+
+def parse_stamp_label(label: str) -> int | None:
+    """The stamp (ns) of a command's first layout dimension label, or None (not ours)."""
     if not label.startswith(_STAMP_PREFIX):
         return None
     sec, _, nsec = label[len(_STAMP_PREFIX):].partition(".")
+    if not (0 < len(sec) <= 10 and len(nsec) == 9):
+        return None                      # beyond builtin_interfaces/Time (int32 s, ns < 1e9): not ours
     try:
         return int(sec) * 1_000_000_000 + int(nsec)
     except ValueError:

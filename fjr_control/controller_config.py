@@ -58,11 +58,17 @@ CONTROLLER_SCHEMA = Schema("controller", [
          1e-3, 1e4),
     _vec("joint_stiffness", [20.0, 20.0], "Nominal K (z1 = K q_m, B = K q).", "N·m/rad", 1e-3, 1e7),
     _vec("rotor_inertia", [0.5, 0.5], "Nominal J_m0.", "kg·m²", 1e-6, 1e4),
-    Param("constraint.kind", "string", "line", "Constraint shape (exactly known, Assumption 2).",
-          choices=("line",)),
+    Param("constraint.kind", "string", "line", "Constraint shape (exactly known, Assumption 2): 'line' "
+          "(constraint.normal_angle, constraint.offset) or 'circle' (constraint.center, constraint.radius, "
+          "constraint.side), as the plant's.", choices=("line", "circle")),
     Param("constraint.normal_angle", "double", 0.0, "Line normal angle θ.", min=-math.pi, max=math.pi,
           unit="rad"),
     Param("constraint.offset", "double", 1.0, "Line offset d.", min=-100.0, max=100.0, unit="m"),
+    Param("constraint.center", "double[]", [2.0, 0.0], "Circle: center (c_x, c_y).", min=-100.0, max=100.0,
+          length=2, unit="m"),
+    Param("constraint.radius", "double", 1.0, "Circle: radius r.", min=1e-3, max=100.0, unit="m"),
+    Param("constraint.side", "string", "outside", "Circle: the robot's side, 'inside' or 'outside' of the disc.",
+          choices=("inside", "outside")),
     Param("constraint.dependent_joints", "int[]", [1], "Dependent joint indices (ordinary order).",
           min=0, max=7),
     # gains (paper §4 values as defaults, in ordinary joint order)
@@ -121,6 +127,17 @@ CONTROLLER_SCHEMA = Schema("controller", [
     Param("wrench_topic", "string", "contact_wrench", "Input: geometry_msgs/WrenchStamped (surface on EE)."),
     Param("command_topic", "string", "effort_controller/commands", "Output: std_msgs/Float64MultiArray."),
     *loop_parameters(),
+    Param("max_abs_joint_position", "double", 100.0, "Plausibility: a state with any |q_i| or |q_m,i| above "
+          "this is refused (a finite but absurd value would poison the force filter and the rate limit).",
+          min=0.0, unit="rad"),
+    Param("max_abs_joint_velocity", "double", 1000.0, "Plausibility: |q̇2_i|, |q̇_m,i| above this: refused.",
+          min=0.0, unit="rad/s"),
+    Param("max_abs_force", "double", 1e4, "Plausibility: a wrench with |F_x| or |F_y| above this: the state "
+          "it would answer is refused.", min=0.0, unit="N"),
+    Param("max_stamp_step_s", "double", 1.0, "A state stamped more than this after the last accepted one is "
+          "refused (a far-future stamp would make every later state 'older'). If states keep being refused "
+          "for their stamps for state_timeout_s, the controller re-starts from the current state (new time "
+          "base, start blend): a plant restarted, or sim time that jumped.", min=1e-3, max=1e6, unit="s"),
     Param("wrench_max_age_s", "double", 0.05, "A state is answered with the latest wrench no older than "
           "this (stamp difference); else it is refused as missing force.", min=0.0, max=10.0, unit="s"),
 ], checks=[_check])

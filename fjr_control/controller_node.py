@@ -20,22 +20,26 @@ import sys
 import time
 from pathlib import Path
 
+import casadi as cs
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ControllerState
+from fjr_common.cdr import CdrError, JointStateReader, encode_float64_multiarray, parse_wrench_stamped
 from fjr_common.interfaces import command_stamp_label
 from fjr_common.params import ParameterError
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
+from fjr_plant.codegen import CompiledFunction, compile_function
+from fjr_plant.model import FlexibleJointRobot
 
 from .controller import SampledController, build_controller
 from .controller_config import CONTROLLER_SCHEMA
 
-__all__ = ["ControllerNode", "main", "run", "STATE_DEPTH", "COMMAND_DEPTH"]
+__all__ = ["ControllerNode", "main", "run", "STATE_DEPTH", "COMMAND_DEPTH", "lambda_from_wrench_function"]
 
 STATE_DEPTH = 1               # joint_states / contact_wrench subscriptions (reliable, newest only)
 COMMAND_DEPTH = 10000         # publishers: deep writer history (10 s at 1 kHz) so a starved reliable observer loses nothing
@@ -57,6 +61,30 @@ def _view(buf: array.array) -> np.ndarray:
     return np.frombuffer(buf, dtype=np.float64)
 
 
+def lambda_from_wrench_function(robot: FlexibleJointRobot, p, *, compiled: bool | None = None) -> CompiledFunction:
+    """λ from the measured contact force, for any constraint shape: one generated function
+    ``(q, F, p) → λ`` (inputs 0, 1, 2; ``p`` filled here once).
+
+    The surface's force on the end effector is ``F = Gᵀ λ`` with ``G = ∂σ/∂x`` at the contact
+    point x_ee(q) (the model's own forward kinematics at the measured q; constraint.py signs:
+    λ > 0 = pressing), so ``λ = (G Gᵀ)⁻¹ G F`` — for m = 1 the projection ``G·F / |G|²`` on the
+    surface normal (:meth:`fjr_plant.constraint.Surface.lambda_from_force`). The line:
+    ``λ = −n·F``, independent of q; the circle: along ``x_ee − c0``. Generated C with buffers
+    allocated once (codegen.py): a call allocates nothing.
+    """
+    q = cs.SX.sym("q", robot.n)
+    F = cs.SX.sym("F", 2)
+    P = cs.SX.sym("p", robot.layout.size)
+    xs = cs.SX.sym("x", 2)
+    c = P[robot.layout.constraint]
+    G = cs.substitute(cs.jacobian(robot.constraint.sigma(xs, c), xs), xs, robot.end_effector(q, P))
+    lam = G @ F / (G @ G.T) if robot.m == 1 else cs.solve(G @ G.T, G @ F)
+    f = compile_function(cs.Function(f"fjr_lambda_from_wrench_{robot.constraint.kind}_{robot.n}", [q, F, P],
+                                     [cs.densify(lam)]), compiled=compiled)
+    f.inputs[2][:] = np.asarray(p, float)
+    return f
+
+
 class ControllerNode(Node):
     """The controller (node name ``controller``); see docs/interfaces.md."""
 
@@ -64,18 +92,27 @@ class ControllerNode(Node):
         super().__init__("controller", **kwargs)
         v = self.values = declare_schema_parameters(self, CONTROLLER_SCHEMA)
         ctrl = self.ctrl = build_controller(v)
-        self.sc = sc = SampledController(ctrl)
+        self.sc = SampledController(ctrl)
         robot = ctrl.robot
         n, m = robot.n, robot.m
         k = n - m
         self.n, self.m = n, m
-        if m != 1 or not hasattr(robot.constraint, "normal"):
-            raise ParameterError("controller: parameter 'constraint.kind': the node reads λ from one "
-                                 "contact force along the surface normal (m = 1)")
-        nrm = robot.constraint.normal([v["constraint.normal_angle"], v["constraint.offset"]])
-        self._n0, self._n1 = float(nrm[0]), float(nrm[1])
+        # λ from the wrench at the measured q, through the surface normal at the contact point
+        self._lam_f = lambda_from_wrench_function(robot, ctrl.law.p0)
+        self._lam_q, self._lam_F = self._lam_f.inputs[0], self._lam_f.inputs[1]
+        self._lam_out = self._lam_f.outputs[0]
         self._ind = list(ctrl.partition.independent)
         self._finite = np.zeros(3 * n + k + m, dtype=bool)
+        # plausibility bounds of X = (q, q̇2, q_m, q̇_m, λ); λ is bounded through max_abs_force
+        P, V = v["max_abs_joint_position"], v["max_abs_joint_velocity"]
+        self._meas_bound = np.array([P] * n + [V] * k + [P] * n + [V] * n + [np.inf] * m)
+        self._abs_meas = np.zeros(3 * n + k + m)
+        self._max_force = v["max_abs_force"]
+        self._max_step_ns = round(v["max_stamp_step_s"] * 1e9)
+        self._stamp_refused_since: float | None = None
+        self._restarts = 0
+        self._commands_published = 0
+        self._states_published = 0
 
         # Joint lookup by name (built on the first message, rebuilt when the names change).
         self._names: list | None = None
@@ -83,8 +120,8 @@ class ControllerNode(Node):
         self._idx_q2 = np.zeros(k, dtype=np.intp)
         self._idx_qm = np.zeros(n, dtype=np.intp)
 
-        # Latest wrench: λ from it and its stamp.
-        self._w_lam = math.nan
+        # Latest wrench: its force (F_x, F_y) and its stamp; λ is computed with the state it answers.
+        self._w_fx = self._w_fy = math.nan
         self._w_ns: int | None = None
         self._synced = True                      # expect a wrench with each state's stamp
         self._pending: tuple[int, float] | None = None   # (stamp ns, arrival) awaiting its wrench
@@ -110,11 +147,6 @@ class ControllerNode(Node):
         self.failure: Exception | None = None
 
         # Messages, allocated once; float64[] fields are refilled in place through numpy views.
-        cmd = self._cmd = Float64MultiArray()
-        cmd.data = _float_array(n)
-        self._cmd_dim = MultiArrayDimension(label=command_stamp_label(0), size=n, stride=n)
-        cmd.layout.dim = [self._cmd_dim]
-        self._cmd_view = _view(cmd.data)
         st = self._st = ControllerState()
         self._st_stamp, self._st_state_stamp = st.header.stamp, st.state_stamp
         sizes = dict(q2d=k, q2d_dot=k, e_p=k, e_p_dot=k, lambda_d=m, lambda_measured=m, lambda_tilde=m,
@@ -139,8 +171,9 @@ class ControllerNode(Node):
         # The joint state wakes the loop; the wrench (published first by the plant) is taken with it,
         # first, and wakes the loop only while a state waits for it: one wake-up per period.
         self._wrench_sub = self.loop.subscribe(WrenchStamped, v["wrench_topic"], self._on_wrench, STATE_DEPTH,
-                                               wakes=False)
-        self.loop.subscribe(JointState, v["joint_states_topic"], self._on_joint_state, STATE_DEPTH)
+                                               wakes=False, raw=True)
+        self.loop.subscribe(JointState, v["joint_states_topic"], self._on_joint_state, STATE_DEPTH, raw=True)
+        self._js_reader = JointStateReader()   # both are taken raw and parsed in place (fjr_common/cdr.py)
 
         #: Completed with the exit code when the node must stop (a start-up check failed).
         self.done = Future()
@@ -183,20 +216,17 @@ class ControllerNode(Node):
         self._names = list(names)
         return None
 
-    def _load(self, msg: JointState) -> str | None:
+    def _load(self, names, pos, vel) -> str | None:
         """Fill the measured joint part of X from a joint state; the reason if it is refused."""
-        names = msg.name
         if names != self._names:
             reason = self._index(names)
             if reason is not None:
                 self._names = None
                 return reason
         count = len(names)
-        pos, vel = msg.position, msg.velocity
         if len(pos) != count or len(vel) != count:
             return f"array lengths differ: {count} names, {len(pos)} positions, {len(vel)} velocities"
-        p = np.frombuffer(pos, dtype=np.float64) if isinstance(pos, array.array) else np.asarray(pos, float)
-        w = np.frombuffer(vel, dtype=np.float64) if isinstance(vel, array.array) else np.asarray(vel, float)
+        p, w = pos, vel
         sc = self.sc
         np.take(p, self._idx_q, out=sc.q, mode="clip")   # indices checked: no bounds pass
         np.take(w, self._idx_q2, out=sc.q2dot, mode="clip")
@@ -204,30 +234,53 @@ class ControllerNode(Node):
         np.take(w, self._idx_qm, out=sc.qmd, mode="clip")
         return None
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
-        f = msg.wrench.force
-        self._w_lam = -(self._n0 * f.x + self._n1 * f.y)   # λ = −n·F (LineConstraint.lambda_from_force)
-        s = msg.header.stamp
-        self._w_ns = s.sec * 1_000_000_000 + s.nanosec
+    def _on_wrench(self, raw: bytes) -> None:
+        try:
+            self._w_ns, self._w_fx, self._w_fy, _ = parse_wrench_stamped(raw)
+        except CdrError as e:            # cannot come through a typed topic
+            self.get_logger().error(f"malformed contact wrench bytes ({e}); ignored")
+            return
         if self._pending is not None and self._w_ns >= self._pending[0]:
             ns, entry = self._pending
             self._set_pending(None)
             self._decide(ns, entry, wait=False)
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state(self, raw: bytes) -> None:
         entry = time.perf_counter()
-        s = msg.header.stamp
-        ns = s.sec * 1_000_000_000 + s.nanosec
+        try:
+            ns, names, pos, vel, _ = self._js_reader.parse(raw)
+        except CdrError as e:            # cannot come through a typed topic
+            self.get_logger().error(f"malformed joint state bytes ({e}); ignored")
+            return
         if self._pending is not None:
             old = self._pending[0]
             self._set_pending(None)
             if self.sc.started and old != ns:
                 self._count_refusal(f"state at {old * 1e-9:.6f} s: no wrench arrived for it before the next "
                                     "state (not answered; the newer state is)")
-        reason = self._load(msg)
+        reason = self._load(names, pos, vel)
         last = self.sc.last_ns
-        if reason is None and last is not None and ns < last:
-            reason = f"stamp {ns * 1e-9:.9f} s is older than the last accepted {last * 1e-9:.9f} s"
+        if reason is None and last is not None:
+            stamp = None
+            if ns < last:
+                stamp = f"stamp {ns * 1e-9:.9f} s is older than the last accepted {last * 1e-9:.9f} s"
+            elif ns - last > self._max_step_ns:
+                stamp = (f"stamp {ns * 1e-9:.9f} s jumps {(ns - last) * 1e-9:.3g} s ahead of the last accepted "
+                         f"(max_stamp_step_s {self.values['max_stamp_step_s']:g})")
+            if stamp is None:
+                self._stamp_refused_since = None
+            else:
+                now = time.monotonic()
+                if self._stamp_refused_since is None:
+                    self._stamp_refused_since = now
+                if now - self._stamp_refused_since <= self.values["state_timeout_s"]:
+                    reason = stamp
+                else:                            # persistently: a new time base — start again from here
+                    self._restarts += 1
+                    self._stamp_refused_since = None
+                    self.get_logger().warning(f"{stamp} for more than state_timeout_s: re-starting from this "
+                                              "state (new time base, start blend)")
+                    self.sc.reset()
         if reason is not None:
             self._refuse(ns, reason)
             return
@@ -253,16 +306,29 @@ class ControllerNode(Node):
                 self._refuse(ns, f"the latest wrench is {(ns - w_ns) * 1e-9:.4g} s older than the state "
                                  f"(wrench_max_age_s {self.values['wrench_max_age_s']:g})")
                 return
-        lam = self._w_lam
-        if not math.isfinite(lam):
-            self._refuse(ns, f"non-finite contact force (λ = {lam})")
+        fx, fy = self._w_fx, self._w_fy
+        if not (abs(fx) <= self._max_force and abs(fy) <= self._max_force):   # also NaN
+            self._refuse(ns, f"contact force F = ({fx}, {fy}) is non-finite or beyond max_abs_force "
+                             f"{self._max_force:g} N")
             return
         sc = self.sc
-        sc.lam[0] = lam
+        # λ = (G Gᵀ)⁻¹ G F with G = ∂σ/∂x at x_ee(q), q the state's (already in sc.q)
+        self._lam_q[:] = sc.q
+        F = self._lam_F
+        F[0] = fx
+        F[1] = fy
+        self._lam_f.eval()
+        sc.lam[:] = self._lam_out
         meas = sc.X_measured
         if not np.isfinite(meas, out=self._finite).all():
             i = int(np.argmin(self._finite))
             self._refuse(ns, f"non-finite entry {i} of the measured state X = (q, q̇2, q_m, q̇_m, λ): {meas[i]}")
+            return
+        np.abs(meas, out=self._abs_meas)
+        if (self._abs_meas > self._meas_bound).any():
+            i = int(np.argmax(self._abs_meas - self._meas_bound))
+            self._refuse(ns, f"entry {i} of the measured state X = (q, q̇2, q_m, q̇_m, λ) is {meas[i]:g}, beyond "
+                             f"its plausible bound {self._meas_bound[i]:g} (max_abs_joint_position/velocity)")
             return
         self._synced = w_ns == ns
         self._answer(ns, entry)
@@ -313,9 +379,8 @@ class ControllerNode(Node):
 
     # -- output -----------------------------------------------------------------------------
     def _publish_command(self, tau: np.ndarray, ns: int) -> None:
-        self._cmd_view[:] = tau
-        self._cmd_dim.label = command_stamp_label(ns)
-        self._cmd_pub.publish(self._cmd)
+        self._commands_published += 1
+        self._cmd_pub.publish(encode_float64_multiarray(tau, command_stamp_label(ns)))   # serialized here
 
     def _publish_state(self, ns: int, status: int) -> None:
         st = self._st
@@ -323,6 +388,9 @@ class ControllerNode(Node):
         self._st_stamp.sec = self._st_state_stamp.sec = sec
         self._st_stamp.nanosec = self._st_state_stamp.nanosec = nsec
         st.status = status
+        st.sequence = self._states_published
+        st.commands_published = self._commands_published
+        self._states_published += 1
         st.answered_states = self._answered
         st.refused_states = self._refused
         st.stale_events = self._stale_events
@@ -396,7 +464,7 @@ class ControllerNode(Node):
                if lat.size else None)
         return {"answered": self._answered, "refused": self._refused, "stale_events": self._stale_events,
                 "deadline_misses": self._deadline_misses, "saturated": self._saturated, "waited": self._waited,
-                "commands_published": self._answered + self._refused,
+                "commands_published": self._commands_published, "restarts": self._restarts,
                 "compute_mean_us": self._compute_sum / self._answered * 1e6 if self._answered else None,
                 "compute_max_us": self._compute_max * 1e6, "answer_latency": pct,
                 "loop": self.values["loop"], "wakeups": self.loop.wakeups, "taken": self.loop.taken}

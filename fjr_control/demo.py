@@ -104,11 +104,13 @@ class Proc:
             return math.nan, math.nan
         return (int(stat[11]) + int(stat[12])) / os.sysconf("SC_CLK_TCK"), rss / 1e6
 
-    def logged(self, text: str) -> bool:
+    def logged(self, *texts: str) -> bool:
+        """Has the process written every one of these texts to its log?"""
         try:
-            return text in self.log.read_text(errors="replace")
+            log = self.log.read_text(errors="replace")
         except OSError:
             return False
+        return all(t in log for t in texts)
 
     def tail(self, lines: int = 15) -> str:
         try:
@@ -304,14 +306,17 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
                                                        "-p", f"bag_path:={bag}",
                                                        "-p", f"stats_path:={stats['recorder']}"],
                                  log_dir, nice=OBSERVER_NICE)
-        started = {"controller": "gc frozen after start-up", "recorder": "recording "}
+        # up, and the recorder matched to the controller's topics (the plant waits for its own)
+        started = {"controller": ("gc frozen after start-up",),
+                   "recorder": ("'/effort_controller/commands': publisher matched",
+                                "'/controller/state': publisher matched")}
         end = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < end and not all(p.logged(started[n]) for n, p in procs.items()):
+        while time.monotonic() < end and not all(p.logged(*started[n]) for n, p in procs.items()):
             if any(not p.running() for p in procs.values()):
                 break
             time.sleep(0.05)
         for name, p in procs.items():
-            if not p.running() or not p.logged(started[name]):
+            if not p.running() or not p.logged(*started[name]):
                 print(f"demo: the {name} did not come up (exit {p.returncode}):\n{p.tail()}", file=sys.stderr)
                 return 2 if p.returncode == 2 else 1
         procs["plant"] = plant = Proc("plant", params + loop + [
@@ -346,8 +351,10 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
         problems.append("interrupted")
         usage = {}
     finally:
+        # the recorder first: it drains what is queued while the controller's publishers still
+        # exist to resend what it has not acknowledged (a starved recorder lags at the end)
         codes = {}
-        for name in ("plant", "controller", "recorder"):
+        for name in ("plant", "recorder", "controller"):
             if name in procs:
                 codes[name] = procs[name].stop()
     wall = time.monotonic() - t_start
@@ -379,7 +386,7 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
     plant_refused = int(last_cs.refused_commands) if last_cs is not None else 0
     ctrl_refused = int(last_st.refused_states) if last_st is not None else 0
     deadline = int(last_st.deadline_misses) if last_st is not None else 0
-    ps, cst = loaded["plant"], loaded["controller"]
+    ps = loaded["plant"]
     extra = {"wall_time_s": wall, "real_time_factor": (float(rd["t"][-1]) / wall) if rd.size else math.nan,
              "config": str(config), "run": run, "ros_domain_id": domain, "rt_priority": rt_priority,
              "plant_refused_commands": plant_refused, "controller_refused_states": ctrl_refused,

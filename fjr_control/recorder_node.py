@@ -24,7 +24,8 @@ for ``connect`` the url's host:port is tried with a TCP connect of
 ``connect_timeout_s``). Other nodes are separate processes and keep running.
 
 Shutdown: SIGINT and SIGTERM are handled alike. The node stops taking new work, takes
-what is still queued (until the queues stay empty for ~60 ms, at most 2 s), sends the
+what is still queued (until the queues stay empty for 0.2 s and the publishers' counts say
+nothing is outstanding, at most 5 s), sends the
 buffered rows, flushes and closes the sinks — so the .rrd is complete — and logs the
 number of messages received per topic. A second signal skips the draining.
 With ``stats_path`` set it also writes those counts, the receive lag (wall receive
@@ -74,8 +75,8 @@ SINKS = ("save", "connect", "connect+save", "save+connect", "spawn")
 TOPICS = {"joint_states": "joint_states", "contact_wrench": "contact_wrench",
           "constraint_state": "constraint_state", "commands": "effort_controller/commands",
           "controller_state": None}
-DRAIN_IDLE_S = 0.06
-DRAIN_MAX_S = 2.0
+DRAIN_IDLE_S = 0.2             # after a signal: take until nothing arrived for this long (at most DRAIN_MAX_S)
+DRAIN_MAX_S = 5.0
 WARN_PERIOD_S = 1.0
 
 
@@ -257,6 +258,7 @@ class RecorderNode(Node):
                 raise ParameterError(f"recorder: parameter 'bag_path': cannot write {v['bag_path']!r}: "
                                      f"{e.strerror or e}") from None
         self._bag_topic = {k: self.subs[k].topic_name for k in self.subs}
+        self._unmatched = list(self.subs)
         self._next_flush = 0.0
         # What the publishers say they sent, for the report of what was missed (see missed()).
         self._first: dict[str, tuple] = {}
@@ -284,7 +286,16 @@ class RecorderNode(Node):
         if now >= self._next_flush:
             self._next_flush = now + self.values["flush_period_s"]
             self.flush()
+            self._log_matches()
         return got
+
+    def _log_matches(self) -> None:
+        """Log each topic once its first publisher is matched (the demo waits for these lines)."""
+        for key in self._unmatched[:]:
+            sub = self.subs[key]
+            if sub.get_publisher_count() > 0:
+                self._unmatched.remove(key)
+                self.get_logger().info(f"'{sub.topic_name}': publisher matched")
 
     # -- callbacks -----------------------------------------------------------------------
     def _received(self, key: str, stamp) -> int:
@@ -354,8 +365,7 @@ class RecorderNode(Node):
 
     def _on_controller_state(self, msg: ControllerState) -> None:
         t = self._received("controller_state", msg.header.stamp)
-        self._last["controller"] = (msg.answered_states + msg.refused_states,
-                                    msg.answered_states + msg.refused_states + msg.stale_events)
+        self._last["controller"] = (msg.commands_published, msg.sequence + 1)
         fields = {f: getattr(msg, f) for f in CONTROLLER_ARRAY_FIELDS}
         if not len(fields["q2d_dot"]):            # a ControllerState without it: derived (rerun_log)
             del fields["q2d_dot"]
@@ -378,9 +388,8 @@ class RecorderNode(Node):
     def missed(self) -> dict:
         """Per topic, how many messages the publishers sent that this recorder did not get,
         from their own counters: ConstraintState.sequence (one state = one message on each
-        plant topic) and the controller's answered/refused/stale counts (one command per
-        answered or refused state, one ~/state per answer, refusal or stale event). The
-        plant topics are counted from the first state recorded; the controller's since its start."""
+        plant topic), ControllerState.sequence and .commands_published. Counted from the
+        publishers' start; a publisher restarted mid-run starts its counts again."""
         out = {}
         if "plant" in self._last:
             span = self._last["plant"] + 1
@@ -394,6 +403,10 @@ class RecorderNode(Node):
             out["controller_state"] = {"published": states, "received": self.counts["controller_state"],
                                        "missed": states - self.counts["controller_state"]}
         return out
+
+    def outstanding(self) -> int:
+        """Messages the publishers' counts say were sent and have not arrived (0 if unknown)."""
+        return sum(max(m["missed"], 0) for m in self.missed().values())
 
     def total(self) -> int:
         return sum(self.counts.values())
@@ -475,9 +488,12 @@ def run(args: list[str] | None = None) -> int:
         while not signals:
             node.spin_once(batch)
         # Take what is still queued: until no message arrives for DRAIN_IDLE_S (or a second signal).
+        # Also while the publishers' own counts say something is still on its way (a starved
+        # recorder can find its queues idle while the writers still hold samples for it).
         end = time.monotonic() + DRAIN_MAX_S
         last, idle_since = node.total(), time.monotonic()
-        while len(signals) < 2 and time.monotonic() < end and time.monotonic() - idle_since < DRAIN_IDLE_S:
+        while len(signals) < 2 and time.monotonic() < end and (
+                time.monotonic() - idle_since < DRAIN_IDLE_S or node.outstanding()):
             node.spin_once(0.01)
             if node.total() != last:
                 last, idle_since = node.total(), time.monotonic()

@@ -33,7 +33,8 @@ from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
-from fjr_common.interfaces import parse_command_stamp
+from fjr_common.cdr import CdrError, JointStateWriter, WrenchStampedWriter, parse_float64_multiarray
+from fjr_common.interfaces import parse_stamp_label
 from fjr_common.rt_loop import Loop
 
 from .codegen import compile_function
@@ -47,7 +48,8 @@ PUBLISHER_DEPTH = 10000       # state publishers (reliable); /clock too. Deep wr
 COMMAND_DEPTH = 10            # effort_controller/commands subscription (reliable)
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused commands
 SUBSCRIBER_POLL_S = 0.02      # how often to look for subscribers before state 0
-FINAL_ACK_TIMEOUT_S = 1.0     # at the end, wait at most this long for the last state to be acked
+FINAL_ACK_TIMEOUT_S = 10.0    # at the end, wait at most this long for every state to be acked: a
+                              # starved observer still takes from the writer's history (seen: 395 lost with 1 s)
 
 
 def _float_array(n: int) -> array.array:
@@ -132,17 +134,15 @@ class PlantNode(Node):
         # Messages, allocated once; the headers share one Time, refilled per state.
         self._stamp = Time()
         frame = v["frame_id"]
-        js = self._js = JointState()
-        js.header.stamp, js.header.frame_id = self._stamp, frame
-        js.name = list(v["joint_names"]) + list(v["rotor_joint_names"])
-        js.position, js.velocity, js.effort = (_float_array(2 * n) for _ in range(3))
-        pos, vel, eff = _view(js.position), _view(js.velocity), _view(js.effort)
+        # joint states and wrenches go out pre-serialized (fjr_common/cdr.py): their float fields are
+        # views into the bytes, and a publish serializes nothing
+        js = self._js = JointStateWriter(frame, list(v["joint_names"]) + list(v["rotor_joint_names"]))
+        pos, vel, eff = js.position, js.velocity, js.effort
         self._pos_q, self._pos_qm = pos[:n], pos[n:]
         self._vel_qd, self._vel_qmd = vel[:n], vel[n:]
         self._eff_link, self._eff_rotor = eff[:n], eff[n:]
-        wr = self._wrench = WrenchStamped()
-        wr.header.stamp, wr.header.frame_id = self._stamp, frame
-        self._force = wr.wrench.force
+        self._wrench = WrenchStampedWriter(frame)
+        self._force = self._wrench.force
         cs = self._cs = ConstraintState()
         cs.header.stamp, cs.header.frame_id = self._stamp, frame
         cs.multipliers, cs.residual, cs.velocity_residual = (_float_array(m) for _ in range(3))
@@ -159,7 +159,8 @@ class PlantNode(Node):
         self._cs_pub = self.create_publisher(ConstraintState, "constraint_state", PUBLISHER_DEPTH)
         self._clock_pub = (self.create_publisher(ClockMsg, "/clock", PUBLISHER_DEPTH)
                            if self.lockstep else None)
-        self.loop.subscribe(Float64MultiArray, "effort_controller/commands", self._on_command, COMMAND_DEPTH)
+        self.loop.subscribe(Float64MultiArray, "effort_controller/commands", self._on_command, COMMAND_DEPTH,
+                            raw=True)
 
         #: Completed (with exit code 0) when duration_s is reached.
         self.done = Future()
@@ -203,13 +204,19 @@ class PlantNode(Node):
             self._refused_at_last_log = self._refused
         return False
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_command(self, raw: bytes) -> None:
+        """A std_msgs/Float64MultiArray, serialized (taken raw; fjr_common/cdr.py)."""
         if self._finished or not self._started:
             self._ignored += 1           # before state 0 nothing can be an answer
             return
         arrival = time.monotonic()
         self._commands += 1
-        ns = parse_command_stamp(msg.layout)
+        try:
+            label, data = parse_float64_multiarray(raw)
+        except CdrError as e:            # cannot come through a typed topic; counted as refused
+            label, data = "", np.full(self.n + 1, np.nan)
+            self.get_logger().error(f"malformed command bytes ({e})")
+        ns = parse_stamp_label(label)
         k_cur = self._k
         k_ans = k_cur if ns is None else round(ns / self._dt_ns)
         if self.lockstep:
@@ -217,12 +224,12 @@ class PlantNode(Node):
                 self._ignored += 1       # no state awaits an answer, or it answers another state
                 return
             self._answered = True
-            self._advance(self._accept(msg.data), 1)
+            self._advance(self._accept(data), 1)
             self._publish_state()
             return
         # realtime: in force from its arrival on (the period so far is integrated with the
         # torque that was in force), whatever state it answered
-        valid = self._accept(msg.data)
+        valid = self._accept(data)
         if valid or self._cmd_valid:             # the torque in force changes
             into = arrival - (self._t0 + self._k * self.dt)
             if self._offset < into < self.dt:
@@ -283,9 +290,10 @@ class PlantNode(Node):
         np.subtract(self._qm, self._q, out=self._eff_link)
         np.multiply(self._eff_link, self._K, out=self._eff_link)
         self._eff_rotor[:] = self._tau
-        f = self._force
-        f.x = force.item(0)
-        f.y = force.item(1)
+        self._force[:2] = force
+        ns = sim.steps * self._dt_ns
+        self._js.set_stamp(ns)
+        self._wrench.set_stamp(ns)
         self._cs_lam[:] = lam
         self._cs_sigma[:] = sigma
         self._cs_sigma_dot[:] = sigma_dot
@@ -302,8 +310,8 @@ class PlantNode(Node):
         if self._clock_pub is not None:
             self._clock_pub.publish(self._clock_msg)
         # the wrench first: a controller woken by the joint state finds its wrench already there
-        self._wrench_pub.publish(self._wrench)
-        self._js_pub.publish(self._js)
+        self._wrench_pub.publish(self._wrench.bytes())
+        self._js_pub.publish(self._js.bytes())
         self._cs_pub.publish(cs)
         self._published += 1
         if self._stats and self._started:
@@ -373,17 +381,25 @@ class PlantNode(Node):
                     if self._safe_active:        # the brake is a feedback: re-evaluated each period
                         self._tau[:] = self.plant.safe_torque()
                     sim.step(self._tau)
+                if i < periods - 1:
+                    self._command_watchdog(timeout)   # within a catch-up too: a stalled plant brakes in time
             self._k = sim.steps
             self._publish_state()                # reports the torque of the period that ended
-            if timeout and not self._timed_out and self._cmd_valid and sim.steps - self._cmd_k > timeout:
-                self._timed_out = True
-                self._timeouts += 1
-                self._safe_active = True
-                self.get_logger().warning(
-                    f"no valid command for {sim.steps - self._cmd_k} periods (command_timeout_periods "
-                    f"{timeout}): the safe torque '{self.values['safe_torque']}' until one arrives")
+            self._command_watchdog(timeout)
             if self._safe_active:
                 self._tau[:] = self.plant.safe_torque()
+
+    def _command_watchdog(self, timeout: int) -> None:
+        """After ``timeout`` periods without a valid command: the safe torque, counted once per outage."""
+        sim = self.plant.sim
+        if timeout and not self._timed_out and self._cmd_valid and sim.steps - self._cmd_k > timeout:
+            self._timed_out = True
+            self._timeouts += 1
+            self._safe_active = True
+            self._tau[:] = self.plant.safe_torque()
+            self.get_logger().warning(
+                f"no valid command for {sim.steps - self._cmd_k} periods (command_timeout_periods "
+                f"{timeout}): the safe torque '{self.values['safe_torque']}' until one arrives")
 
     def _spin_lockstep(self) -> None:
         """One period per answered state (from the command callback); on a timeout of

@@ -8,6 +8,10 @@ uint8 STATUS_STALE = 3
 uint8 STATUS_SATURATED = 4
 
 std_msgs/Header header
+# index of this message among the ~/state messages published (0, 1, 2, ...), and the commands
+# published so far including the one this state goes with: an observer counts what it missed
+uint64 sequence
+uint64 commands_published
 # stamp of the joint state this command answered
 builtin_interfaces/Time state_stamp
 uint8 status
