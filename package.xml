@@ -18,10 +18,12 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>rosidl_default_runtime</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <!-- casadi, rerun-sdk (and pyyaml, matplotlib) are pip dependencies, with no rosdep key
+  <!-- casadi, rerun-sdk, mcap (and pyyaml, matplotlib) are pip dependencies, with no rosdep key
        used here: they come from requirements.txt (pinned by requirements-lock.txt). -->
 
   <member_of_group>rosidl_interface_packages</member_of_group>

@@ -12,7 +12,7 @@ below the minimum 1")``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -126,6 +126,15 @@ class Schema:
 
     def defaults(self) -> dict:
         return {p.name: p.default for p in self.params}
+
+    def with_live(self, names) -> "Schema":
+        """The same schema with ``names`` settable at run time (read_only False); every other
+        parameter stays read-only. Unknown names are an error."""
+        names = set(names)
+        unknown = names - set(self.by_name)
+        if unknown:
+            raise ValueError(f"schema {self.node}: no parameters {sorted(unknown)}")
+        return Schema(self.node, [replace(p, read_only=p.name not in names) for p in self.params], self.checks)
 
     def validate(self, given: dict, *, where: str | None = None) -> dict:
         """Defaults overlaid with ``given`` (flat dotted names), fully checked."""

@@ -14,7 +14,7 @@ import math
 from fjr_plant.constraint import make_constraint
 from fjr_common.params import Param, ParameterError, Schema, check_dependent_joints, joint_vector, loop_parameters
 
-__all__ = ["CONTROLLER_SCHEMA", "SAFE_COMMAND_DOC"]
+__all__ = ["CONTROLLER_SCHEMA", "SAFE_COMMAND_DOC", "LIVE_PARAMETERS"]
 
 SAFE_COMMAND_DOC = (
     "Safe command (published when the state is refused, stale, or before the first valid "
@@ -141,3 +141,18 @@ CONTROLLER_SCHEMA = Schema("controller", [
     Param("wrench_max_age_s", "double", 0.05, "A state is answered with the latest wrench no older than "
           "this (stamp difference); else it is refused as missing force.", min=0.0, max=10.0, unit="s"),
 ], checks=[_check])
+
+
+#: Parameters that may be changed on a running controller (``ros2 param set``, rqt_reconfigure):
+#: gains, bounds, estimates, references and limits — what the generated law takes as inputs θ
+#: and p0, plus the node's own thresholds. Validated by this schema, applied between two
+#: control steps (controller_node.py). Everything else is read-only and says so when set.
+LIVE_PARAMETERS = frozenset(
+    {"psi", "beta1", "beta2", "Lambda", "eta1", "eta2", "eta3", "eta4", "dphi_bar", "dN_bar", "dw_bar",
+     "u", "v_rho", "rho_max", "link_mass_estimates", "torque_limit", "torque_rate_limit",
+     "state_timeout_s", "wrench_max_age_s", "max_abs_joint_position", "max_abs_joint_velocity",
+     "max_abs_force", "max_stamp_step_s"}
+    | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith("reference.")}
+    | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith(("rigid_", "pdpi_"))})
+CONTROLLER_SCHEMA = CONTROLLER_SCHEMA.with_live(LIVE_PARAMETERS)
+

@@ -23,6 +23,7 @@ from pathlib import Path
 import casadi as cs
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -31,12 +32,14 @@ from std_msgs.msg import Float64MultiArray
 from fjr.msg import ControllerState
 from fjr_common.cdr import CdrError, JointStateReader, encode_float64_multiarray, parse_wrench_stamped
 from fjr_common.interfaces import command_stamp_label
+from fjr_common import diagnostics as diag
 from fjr_common.params import ParameterError
+from fjr_common.ros_params import plain
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
 from fjr_plant.codegen import CompiledFunction, compile_function
 from fjr_plant.model import FlexibleJointRobot
 
-from .controller import SampledController, build_controller
+from .controller import SampledController, build_controller, law_parameters, nominal_parameters
 from .controller_config import CONTROLLER_SCHEMA
 
 __all__ = ["ControllerNode", "main", "run", "STATE_DEPTH", "COMMAND_DEPTH", "lambda_from_wrench_function"]
@@ -174,6 +177,10 @@ class ControllerNode(Node):
                                                wakes=False, raw=True)
         self.loop.subscribe(JointState, v["joint_states_topic"], self._on_joint_state, STATE_DEPTH, raw=True)
         self._js_reader = JointStateReader()   # both are taken raw and parsed in place (fjr_common/cdr.py)
+
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._diag = diag.Diagnostics(self, "controller", self._health)
+        self._diag_counts = (0, 0, 0)            # answered, refused, stale at the last report
 
         #: Completed with the exit code when the node must stop (a start-up check failed).
         self.done = Future()
@@ -451,6 +458,79 @@ class ControllerNode(Node):
                 f"stale: no accepted joint state for {quiet:.3f} s (state_timeout_s {v['state_timeout_s']:g}); "
                 "waiting for states (no command: the plant or driver holds its safe torque)")
             self._publish_safe(self.sc.last_ns or 0, STALE, command=False)
+
+    # -- live parameters and health ----------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        """Validate a change by the schema; apply it at once (the loop runs this between two
+        control steps). Read-only parameters are refused by rclpy before this is called."""
+        new = dict(self.values)
+        try:
+            for p in params:
+                spec = CONTROLLER_SCHEMA.by_name.get(p.name)
+                if spec is None:
+                    continue                     # rclpy's own (use_sim_time)
+                new[p.name] = spec.check(plain(p.value), "controller")
+            new = CONTROLLER_SCHEMA.validate(new)
+        except ParameterError as e:
+            self.get_logger().warning(f"parameter change refused: {e}")
+            return SetParametersResult(successful=False, reason=str(e))
+        changed = {k: new[k] for k in new if new[k] != self.values[k]}
+        if changed:
+            restart = any(k.startswith("reference.") for k in changed) and self.sc.started
+            self._apply(new, restart=restart)
+            self.get_logger().info("parameters set between two control steps: "
+                                   + ", ".join(f"{k} = {v}" for k, v in changed.items())
+                                   + ("; a new reference: the law re-starts from the measured state (start blend "
+                                      f"{new['start.blend_time_s']:g} s)" if restart else ""))
+        return SetParametersResult(successful=True)
+
+    def _apply(self, v: dict, *, restart: bool) -> None:
+        """New gains, references, estimates and limits into the running law (θ, p0) — the
+        start-dependent fields of θ and the force filter's (possibly auto-oriented) ones kept.
+
+        A new reference re-starts the law from the next measured state (the start blend, exact
+        in N0 and w0): a step of the reference is a step of z1d, which the law does not survive
+        (measured offline on tuned.yaml: +0.02 rad in reference.q2d.offset → 2.4 rad; with the
+        re-start, +0.2 rad converges to 1.8e-3 rad within 3 s). Gains change in place."""
+        ctrl = self.ctrl
+        th = ctrl.layout.unpack(ctrl.law.theta)
+        keep = {"Lambda_lambda", "alpha", "blend_T", "q2_0", "q2dot_0", "lam_0", "z1_off", "z2_off"}
+        for key, value in law_parameters(v, ctrl.partition).items():
+            if key in th and key not in keep:
+                th[key] = value
+                ctrl.theta_base[key] = value
+        ctrl.law.set_parameters(ctrl.layout.pack(**th), nominal_parameters(v, ctrl.robot))
+        if restart:
+            self.sc.reset()
+            self._restarts += 1
+        ctrl.torque_limit = np.asarray(v["torque_limit"], float)
+        ctrl.torque_rate_limit = np.asarray(v["torque_rate_limit"], float)
+        ctrl.__post_init__()                     # the limit's precomputed bounds
+        self.values = ctrl.values = v
+        P, V = v["max_abs_joint_position"], v["max_abs_joint_velocity"]
+        n, k, m = self.n, self.n - self.m, self.m
+        self._meas_bound[:] = [P] * n + [V] * k + [P] * n + [V] * n + [np.inf] * m
+        self._max_force = v["max_abs_force"]
+        self._max_step_ns = round(v["max_stamp_step_s"] * 1e9)
+
+    def _health(self):
+        """/diagnostics: ERROR while stale or stopped by a check, WARN when states were refused
+        in the last second, else OK."""
+        answered, refused, stale = self._answered, self._refused, self._stale_events
+        a0, r0, _ = self._diag_counts
+        self._diag_counts = (answered, refused, stale)
+        values = {"answered": answered, "refused": refused, "stale_events": stale,
+                  "deadline_misses": self._deadline_misses, "restarts": self._restarts,
+                  "answered_last_s": answered - a0, "loop": self.values["loop"]}
+        if self.failure is not None:
+            return diag.ERROR, f"stopped: {self.failure}", values
+        if self._stale:
+            return diag.ERROR, f"stale: no accepted joint state for over {self.values['state_timeout_s']:g} s", values
+        if not self.sc.started:
+            return diag.WARN, "waiting for the first joint state and wrench", values
+        if refused > r0:
+            return diag.WARN, f"{refused - r0} state(s) refused in the last second", values
+        return diag.OK, f"answering ({answered - a0} states in the last second)", values
 
     # -- start-up failure and summary -------------------------------------------------------
     def _stop(self, e: Exception) -> None:

@@ -33,6 +33,7 @@ from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
+from fjr_common import diagnostics as diag
 from fjr_common.cdr import CdrError, JointStateWriter, WrenchStampedWriter, parse_float64_multiarray
 from fjr_common.interfaces import parse_stamp_label
 from fjr_common.rt_loop import Loop
@@ -161,6 +162,9 @@ class PlantNode(Node):
                            if self.lockstep else None)
         self.loop.subscribe(Float64MultiArray, "effort_controller/commands", self._on_command, COMMAND_DEPTH,
                             raw=True)
+
+        self._diag = diag.Diagnostics(self, "plant", self._health)
+        self._diag_counts = (0, 0, 0, 0)         # published, refused, late ticks, timeouts at the last report
 
         #: Completed (with exit code 0) when duration_s is reached.
         self.done = Future()
@@ -429,6 +433,27 @@ class PlantNode(Node):
             if pub is not None:  # let reliable subscribers have the last state before we exit
                 pub.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT_S))
         self.done.set_result(0)
+
+    def _health(self):
+        """/diagnostics: ERROR while the command watchdog holds the safe torque, WARN for late
+        ticks, refused commands or the safe torque in the last second (or before the loop
+        runs), else OK."""
+        c = (self._published, self._refused, self._late_ticks, self._timeouts)
+        d = [a - b for a, b in zip(c, self._diag_counts)]
+        self._diag_counts = c
+        values = {"states_published": c[0], "refused_commands": c[1], "late_ticks": c[2], "command_timeouts": c[3],
+                  "skipped_states": self._skipped, "safe_torque_active": self._safe_active,
+                  "timing_mode": self.values["timing_mode"], "max_abs_sigma": float(self._max_sigma.max())}
+        if not self._started:
+            return diag.WARN, "waiting for subscribers before state 0", values
+        if self._timed_out:
+            return diag.ERROR, "no valid command: the safe torque is applied (command watchdog)", values
+        problems = [f"{n} {what}" for n, what in ((d[1], "command(s) refused"), (d[2], "late tick(s)")) if n]
+        if self._safe_active:
+            problems.append("safe torque applied")
+        if problems:
+            return diag.WARN, "in the last second: " + ", ".join(problems), values
+        return diag.OK, f"running ({d[0]} states in the last second)", values
 
     # -- summary --------------------------------------------------------------------------
     def stats(self) -> dict:
