@@ -99,13 +99,46 @@ def row(s: dict) -> dict:
             "processes": procs, "cpu_total_cores": sum(p["cpu_cores"] for p in procs.values()) if procs else None}
 
 
+def soak(config: Path, seconds: float) -> int:
+    """`make soak`: one long realtime run with SCHED_FIFO; the figures of issue #10 §4."""
+    work = Path(tempfile.mkdtemp(prefix="fjr-soak-"))
+    s = one(config, "realtime", seconds, 10, work, "soak")
+    r = row(s)
+    ps = (s.get("stats") or {}).get("plant") or {}
+    rec = (s.get("stats") or {}).get("recorder") or {}
+    procs = s.get("processes", {})
+    out = {"config": str(config), "seconds": seconds, "ok": s.get("ok"), "problems": s.get("problems"),
+           "rss_slope_mb_per_min": {n: p.get("rss_slope_mb_per_min") for n, p in procs.items()},
+           "rss_growth_mb_after_warmup": {n: p.get("rss_growth_mb_after_warmup") for n, p in procs.items()},
+           "rss_mb_series": {n: p.get("rss_mb_series") for n, p in procs.items()},
+           "max_abs_sigma": s.get("max_constraint_residual"), "plant_max_abs_sigma": ps.get("max_abs_sigma"),
+           "late_ticks": ps.get("late_ticks"), "skipped_states": ps.get("skipped_states"),
+           "lateness_ms": ps.get("lateness"), "command_timeouts": ps.get("timeouts"),
+           "published_vs_recorded": rec.get("missed"), "tracking": r}
+    path = write_results("soak", out)
+    print(f"\nsoak: {seconds:g} s realtime at 1 kHz, SCHED_FIFO 10, {config.name}: ok {out['ok']}")
+    for n in procs:
+        print(f"  {n:<11} RSS slope {out['rss_slope_mb_per_min'][n] or float('nan'):+.3f} MB/min, growth after "
+              f"warm-up {out['rss_growth_mb_after_warmup'][n] or float('nan'):+.2f} MB")
+    print(f"  max |σ| {out['max_abs_sigma']:.2e}; late ticks {out['late_ticks']} ({out['skipped_states']} states "
+          f"skipped); command timeouts {out['command_timeouts']}")
+    for k, m in (out["published_vs_recorded"] or {}).items():
+        print(f"  {k:<17} published {m['published']:>8}  recorded {m['received']:>8}  missed {m['missed']}")
+    print(f"wrote {path}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default=str(ROOT / "config" / "tuned.yaml"))
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--priorities", default="10,0", help="SCHED_FIFO priorities to run (0 = none)")
+    ap.add_argument("--soak", action="store_true", help="one long run (--seconds, SCHED_FIFO 10): memory slope, "
+                    "constraint drift, late-tick bursts, published vs recorded; writes bench/results/soak.json")
     a = ap.parse_args(argv)
+    if a.soak:
+        return soak(Path(a.config), a.seconds)
     config = Path(a.config)
     from fjr_common.params import load_yaml_section
     from fjr_plant.plant_config import PLANT_SCHEMA

@@ -262,6 +262,8 @@ def judge(s: dict, mode: str, plant_stats: dict | None, rec_stats: dict | None) 
 
 
 USAGE_FROM_S = 10.0           # CPU and memory are measured from this wall time after the plant's start
+RSS_EVERY_S = 5.0             # memory series: one sample this often
+RSS_WARMUP_S = 60.0           # memory growth is judged after this (imports, caches, queues filled)
 
 
 def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_priority: int = 0, *,
@@ -326,6 +328,7 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
         timeout = START_TIMEOUT_S + 30.0 * duration       # generous: a loaded 2-core machine
         t_plant = time.monotonic()
         first = last = None                                # (wall, {name: (cpu s, rss MB)})
+        series: list = []                                  # every RSS_EVERY_S: (t, {name: rss MB})
         while plant.running():
             now = time.monotonic()
             if now - t_plant > timeout:
@@ -335,6 +338,8 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
                 sample = (now, {n: p.usage() for n, p in procs.items()})
                 first = first or sample
                 last = sample
+                if not series or now - t_plant - series[-1][0] >= RSS_EVERY_S:
+                    series.append((now - t_plant, {n: u[1] for n, u in sample[1].items()}))
             time.sleep(0.25)
         usage = {}
         if first is not None and last is not None and last[0] > first[0]:
@@ -343,7 +348,13 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
                 usage[n] = {"cpu_cores": (last[1][n][0] - first[1][n][0]) / span,
                             "cpu_ms_per_period": (last[1][n][0] - first[1][n][0]) / span * 1e3 / rate,
                             f"rss_mb_at_{USAGE_FROM_S:g}s": first[1][n][1], "rss_mb_at_end": last[1][n][1],
-                            "window_s": [first[0] - t_plant, last[0] - t_plant]}
+                            "window_s": [first[0] - t_plant, last[0] - t_plant],
+                            "rss_mb_series": [[round(t, 1), round(r[n], 3)] for t, r in series]}
+                pts = [(t, r[n]) for t, r in series if t >= RSS_WARMUP_S]
+                if len(pts) >= 3:
+                    t_, r_ = np.array(pts).T
+                    usage[n]["rss_slope_mb_per_min"] = float(np.polyfit(t_, r_, 1)[0] * 60)
+                    usage[n]["rss_growth_mb_after_warmup"] = float(r_[-1] - r_[0])
         for name, p in procs.items():
             if name != "plant" and not p.running():
                 problems.append(f"{name} exited early with {p.returncode}:\n{p.tail()}")
