@@ -45,12 +45,15 @@ def test_constraint_state_fields():
 
     assert ConstraintState.get_fields_and_field_types() == {
         "header": "std_msgs/Header",
+        "sequence": "uint64",
         "multipliers": "sequence<double>",
         "residual": "sequence<double>",
         "velocity_residual": "sequence<double>",
         "applied_torque": "sequence<double>",
         "refused_commands": "uint64",
         "command_timeouts": "uint64",
+        "late_ticks": "uint64",
+        "skipped_states": "uint64",
         "safe_torque_active": "boolean",
     }
 
@@ -59,13 +62,14 @@ def test_controller_state_fields_and_constants():
     from fjr.msg import ControllerState
 
     fields = ControllerState.get_fields_and_field_types()
-    arrays = ("q2d", "e_p", "e_p_dot", "lambda_d", "lambda_measured", "lambda_tilde",
+    arrays = ("q2d", "q2d_dot", "e_p", "e_p_dot", "lambda_d", "lambda_measured", "lambda_tilde",
               "e_lambda", "s", "z1_tilde", "z2_tilde", "tau_raw", "tau")
     for name in arrays:
         assert fields[name] == "sequence<double>", name
     for name in ("rho", "v3", "compute_time_s"):
         assert fields[name] == "double", name
-    for name in ("refused_states", "stale_events", "deadline_misses"):
+    for name in ("sequence", "commands_published", "answered_states", "refused_states", "stale_events",
+                 "deadline_misses"):
         assert fields[name] == "uint64", name
     assert fields["header"] == "std_msgs/Header"
     assert fields["state_stamp"] == "builtin_interfaces/Time"
@@ -230,3 +234,44 @@ def test_constraint_state_over_dds():
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         context.try_shutdown()
+
+
+def test_pip_install_gives_the_ros_free_core(tmp_path):
+    """`pip install .` (setup.py) installs fjr_common, fjr_plant and fjr_control without their ROS
+    modules, and the core imports and runs there with no ROS on the path."""
+    import subprocess
+    import sys
+
+    import shutil
+
+    repo = Path(__file__).resolve().parents[1]
+    src, target = tmp_path / "src", tmp_path / "site"
+    src.mkdir()
+    shutil.copy(repo / "setup.py", src)               # a copy: pip builds in the source tree
+    for pkg in ("fjr_common", "fjr_plant", "fjr_control"):
+        shutil.copytree(repo / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--disable-pip-version-check", "--target", str(target), str(src)],
+                   check=True, capture_output=True, text=True, cwd=tmp_path)
+    sys.path.insert(0, str(repo))
+    try:
+        from setup import ROS_MODULES  # noqa: E402  (the list setup.py excludes)
+    finally:
+        sys.path.pop(0)
+    installed = {str(p.relative_to(target).with_suffix("")).replace("/", ".")
+                 for p in target.glob("fjr_*/*.py")}
+    source = {str(p.relative_to(repo).with_suffix("")).replace("/", ".")
+              for pkg in ("fjr_common", "fjr_plant", "fjr_control") for p in (repo / pkg).glob("*.py")}
+    assert installed == source - ROS_MODULES, (installed ^ (source - ROS_MODULES))
+    # the core with no ROS on the path: no rclpy, no install/ (only the venv's numpy, casadi, ...)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
+    env["PYTHONPATH"] = str(target)
+    code = ("import sys, fjr_common.params, fjr_common.cdr, fjr_plant.simulator, fjr_control.controller, "
+            "fjr_control.sim; assert 'rclpy' not in sys.modules, 'rclpy imported'; "
+            "assert all(m.__file__.startswith(sys.argv[1]) for m in (fjr_plant.simulator, fjr_control.sim))")
+    p = subprocess.run([sys.executable, "-c", code, str(target)], env=env, capture_output=True, text=True,
+                       cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    p = subprocess.run([sys.executable, str(target / "bin" / "fjr-sim"), "--help"], env=env, capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert p.returncode == 0 and "usage: fjr-sim" in p.stdout, p.stdout + p.stderr

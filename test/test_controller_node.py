@@ -34,7 +34,7 @@ from fjr_plant.constraint import LineConstraint
 from fjr_common.params import load_yaml_section
 from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 
-from conftest import CONFIG, NodeProcess
+from conftest import BAD_DIR, CONFIG, NodeProcess
 
 rclpy = pytest.importorskip("rclpy")
 from fjr.msg import ControllerState  # noqa: E402
@@ -424,7 +424,7 @@ def _js(ns, x):
 
 # =========================================================================== bad parameter files
 BAD = {
-    "malformed": "malformed YAML",                           # config/bad/malformed.yaml (shared)
+    "malformed": "malformed YAML",                           # test/configs/bad/malformed.yaml (shared)
     "controller_unknown_param": "unknown parameter 'Lambda_lamda' (did you mean 'Lambda_lambda'?)",
     "controller_out_of_range": "parameter 'state_timeout_s': 0.0 is below the minimum 0.001",
     "controller_wrong_length": "parameter 'psi'",
@@ -437,7 +437,7 @@ BAD = {
 def bad_runs(ros_env, tmp_path_factory):
     """Every bad configuration started at once; the process by name."""
     log_dir = tmp_path_factory.mktemp("bad")
-    procs = {name: NodeProcess("controller", ros_args(params=CONFIG / "bad" / f"{name}.yaml"),
+    procs = {name: NodeProcess("controller", ros_args(params=BAD_DIR / f"{name}.yaml"),
                                env=ros_env, log_dir=log_dir, name=name) for name in BAD}
     procs["unknown_on_command_line"] = NodeProcess("controller", ros_args(psy="[1.0, 1.0]"), env=ros_env,
                                                    log_dir=log_dir, name="unknown_on_command_line")
@@ -460,7 +460,7 @@ def test_bad_parameters_exit_2_naming_the_parameter(bad_runs, name, needle):
     assert len(lines) == 1 and lines[0].startswith("fjr controller: "), p.stderr
     assert needle in lines[0], lines[0]
     if name in BAD:
-        assert (CONFIG / "bad" / f"{name}.yaml").read_text().startswith("# Breaks:")
+        assert (BAD_DIR / f"{name}.yaml").read_text().startswith("# Breaks:")
 
 
 # =========================================================================== the demo

@@ -10,7 +10,7 @@ test process subscribes, answers and publishes (conftest.py). No middleware is m
   state-dependent sequence (with refused answers) is bit-for-bit repeatable; the
   start-up re-publication of state 0 and the timeouts; exit 0 at duration_s;
 * namespaces and remapping; parameters as the node's parameter services report them;
-* every config/bad file (and an initial state off the constraint) → exit 2 and one line
+* every test/configs/bad file (and an initial state off the constraint) → exit 2 and one line
   on stderr naming the parameter.
 """
 
@@ -37,7 +37,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from conftest import CONFIG, NodeProcess, RosProbe
+from conftest import BAD_DIR, CONFIG, NodeProcess, RosProbe
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -381,7 +381,7 @@ BAD = {
 def bad_runs(ros_env, tmp_path_factory):
     """Every bad configuration started at once; (process, seconds to exit) by name."""
     log_dir = tmp_path_factory.mktemp("bad")
-    procs = {name: NodeProcess("plant", plant_args(params=CONFIG / "bad" / f"{name}.yaml"),
+    procs = {name: NodeProcess("plant", plant_args(params=BAD_DIR / f"{name}.yaml"),
                                env=ros_env, log_dir=log_dir, name=name) for name in BAD}
     # the wall x = 3 is out of the arm's reach (a1 + a2 = 2): no initial state on it
     procs["off_constraint"] = NodeProcess("plant", plant_args(constraint__offset=3.0), env=ros_env,
@@ -408,7 +408,7 @@ def test_bad_configuration_exits_2_naming_the_parameter(bad_runs, name, needle):
     assert len(lines) == 1 and lines[0].startswith("fjr plant: "), p.stderr
     assert needle in lines[0], lines[0]
     if name != "off_constraint":
-        first = (CONFIG / "bad" / f"{name}.yaml").read_text().splitlines()[0]
+        first = (BAD_DIR / f"{name}.yaml").read_text().splitlines()[0]
         assert first.startswith("# Breaks:")
 
 
