@@ -1,22 +1,11 @@
-"""A :class:`fjr_common.params.Schema` on a ROS 2 node: declare, detect unknown, validate.
+"""A :class:`fjr_common.params.Schema` on a ROS 2 node, and the start/stop every node shares.
 
-Shared by the plant node (fjr_plant/plant_node.py) and the controller node
-(fjr_control/controller_node.py), so both accept exactly what the offline tools accept and report
-a bad parameter file in the same words:
-
-* :func:`declare_schema_parameters` — every schema parameter declared with a
-  ``ParameterDescriptor`` (description with unit, read_only, range for scalars); the
-  values of the parameter files / ``-p`` go through the schema's check first (so an
-  integer is fine for a double, and a bad value is reported in the schema's words);
-  a name in the overrides that the schema does not know raises
-  ``ParameterError("<node>: unknown parameter 'x' (did you mean 'y'?)")``. rclpy's own
-  parameters (``use_sim_time``, ...) are declared by the Node itself and are not ours
-  to check.
-* :func:`check_yaml_syntax` — a YAML syntax error in a ``--params-file`` reported with
-  its line and column before rcl reports it less clearly.
-* :func:`first_line` — an exception as one line, for the single stderr line of exit 2.
-
-ROS-only (imports rclpy's interfaces); the schemas themselves stay ROS-free.
+:func:`declare_schema_parameters` declares a schema's parameters with their descriptors
+(description and unit, read-only or live, scalar ranges), checks the overrides by the
+schema (so a node accepts exactly what the offline tools accept, and an unknown name gets
+"did you mean") and returns the validated values. :func:`run_node` starts a node, applies
+its real-time scheduling, freezes the collector and runs its loop; a bad start is one line
+``fjr <node>: ...`` on stderr and exit 2 (:func:`exit_bad_start`). ROS-only.
 """
 
 from __future__ import annotations

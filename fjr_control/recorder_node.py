@@ -1,36 +1,15 @@
-"""The recorder node: every message of a closed-loop run, into Rerun.
+"""The recorder node: every message of a closed-loop run into Rerun, and into a ROS 2 bag.
 
-    ros2 run fjr recorder --ros-args -p sink:=save -p path:=out/run.rrd
+    ros2 run fjr recorder --ros-args -p sink:=save -p path:=out/run.rrd -p bag_path:=out/run.mcap
 
-Subscribes (relative names, so a namespace ``-r __ns:=/robot1`` and remapping apply):
-``joint_states`` (sensor_msgs/JointState), ``contact_wrench`` (geometry_msgs/WrenchStamped),
-``constraint_state`` (fjr/ConstraintState), ``effort_controller/commands``
-(std_msgs/Float64MultiArray) and ``controller_state_topic`` (fjr/ControllerState, default
-``controller/state``: the controller node's ``~/state``). All subscriptions are reliable,
-keep-last ``queue_depth`` (default 1000), so a 1 kHz loop loses nothing while the recorder
-is busy flushing.
-
-The conversion to Rerun — entity paths, timelines, the arm drawing, the blueprint — is
-``fjr_control.rerun_log`` (ROS-free; ``log_run`` writes offline runs the same way). Every
-message is logged; rows are buffered per topic and sent every ``flush_period_s`` (wall
-clock), one Arrow record batch per topic (see rerun_log, "Batching"). The arm is drawn every
-``arm_every_n``-th joint state, with the latest contact wrench and controller state.
-
-Sinks (``sink``): ``save`` (an .rrd at ``path``), ``connect`` (a running viewer or gRPC
-server at ``url``), ``connect+save`` / ``save+connect`` (both), ``spawn`` (start a viewer
-and connect to it). They are checked before anything is subscribed; a bad one ends the
-node with exit code 2 and a message naming the parameter (``sink``, ``path`` or ``url``;
-for ``connect`` the url's host:port is tried with a TCP connect of
-``connect_timeout_s``). Other nodes are separate processes and keep running.
-
-Shutdown: SIGINT and SIGTERM are handled alike. The node stops taking new work, takes
-what is still queued (until the queues stay empty for 0.2 s and the publishers' counts say
-nothing is outstanding, at most 5 s), sends the
-buffered rows, flushes and closes the sinks — so the .rrd is complete — and logs the
-number of messages received per topic. A second signal skips the draining.
-With ``stats_path`` set it also writes those counts, the receive lag (wall receive
-time − header stamp: meaningful when the publisher stamps with the wall clock, as the
-bench does) and the time spent flushing, as JSON.
+Subscribes to the plant's and the controller's five topics (relative names), takes all that
+arrived every ``batch_period_s`` through the lean loop (fjr_common/rt_loop.py), raw: the
+serialized message goes into the bag (fjr_control/bag.py) and, decoded, into Rerun through
+``fjr_control.rerun_log`` (the same layout as offline runs). Sinks are checked before
+anything is subscribed (exit 2 naming ``sink``, ``path``, ``url`` or ``bag_path``). On
+SIGINT/SIGTERM it drains what is queued and still outstanding by the publishers' own
+counts, closes the files, and logs per topic what it received and missed. Specification:
+docs/interfaces.md ("The recordings", "Start-up order").
 """
 
 from __future__ import annotations

@@ -1,71 +1,13 @@
 """Rerun logging of a closed-loop run: one code path for the live recorder and offline runs.
 
 ROS-free. :class:`RunLogger` takes plain numbers and arrays (never ROS messages); the
-recorder node (``fjr_control.recorder_node``) converts messages and calls it once per
-message, :func:`log_run` calls it on a whole :class:`fjr_control.rundata.RunData`.
-Both therefore write the same entity paths, timelines and blueprint.
-
-Entity paths (they mirror the topics, relative names, and the joint names)
----------------------------------------------------------------------------
-Every time series is a ``rr.Scalars`` entity with one value per row and a static
-``rr.SeriesLines`` whose ``names`` labels the series (the joint name for joint-space
-series)::
-
-    joint_states/{position,velocity,effort}/<joint>     link joints then rotor joints
-    contact_wrench/force/{x,y}                          surface on the end effector, N
-    constraint_state/{multipliers,residual,velocity_residual}/<i>     i = constraint row
-    constraint_state/applied_torque/<rotor>
-    constraint_state/{refused_commands,command_timeouts,safe_torque_active}   (live only)
-    effort_controller/commands/<rotor>                  τ commanded, N·m
-    controller/state/<field>/<joint or i>               ControllerState arrays, see below
-    controller/state/{rho,v3,compute_time_s}
-    controller/state/{status,refused_states,stale_events,deadline_misses}     (live only)
-    arm                                   static Transform3D: y mirrored (2D views are y-down)
-    arm/surface                           static LineStrips2D, the constraint surface σ(x) = 0
-    arm/links, arm/joints, arm/rotors, arm/contact_force, arm/reference, arm/desired_force
-
-``controller/state`` fields and their index names: ``q2d``, ``q2d_dot``, ``e_p``,
-``e_p_dot`` by independent joint name; ``lambda_d``, ``lambda_measured``,
-``lambda_tilde``, ``e_lambda`` and ``s`` by index (``s`` in the paper's order
-[e_λ; ė_p + Λ e_p]); ``z1_tilde``, ``z2_tilde`` by joint name (ordinary order, as the law
-outputs them); ``tau_raw``, ``tau`` by rotor name. ``q2d_dot`` is not a field of
-ControllerState: live, the recorder derives it as ``e_p_dot + q̇2`` with q̇2 from the
-joint state the command answered (``state_stamp``); offline it is RunData's ``q2d_dot``.
-"(live only)" entities have no RunData column; :data:`LIVE_ONLY` lists them.
-
-Timelines
----------
-``sim_time`` (duration, from each message's header stamp; exact to the ns) on every
-entity. ``effort_controller/commands`` carries no stamp: it is logged at the stamp of the
-latest joint state received before it (without ``sim_time`` if there was none yet) and on
-the sequence timeline ``command_index`` (0, 1, 2, … in order of arrival).
-
-Batching
---------
-``rr.log`` costs ≈ 40 µs per call here; the recorder sees ≈ 50 series × 1 kHz, which
-per-message logging could not keep up with. So every method appends one row to its
-topic's column buffer and :meth:`RunLogger.flush` sends each buffer as one Arrow record
-batch (``RecordingStream.send_record_batch``, columns tagged with the ``rerun:*`` field
-metadata of ``rr.Scalars``; one chunk per entity, ≈ 60 µs per entity and flush, against
-≈ 150–190 µs with ``rr.send_columns``; the arm goes through ``rr.send_columns``). The
-recorder flushes on a wall-clock timer (``flush_period_s``); :func:`log_run` once at
-the end. What a viewer sees live thus lags by at most one flush period; nothing is
-dropped or resampled.
-
-The 2D arm (``arm/…``)
-----------------------
-Planar serial arm, angles cumulative: tip_i = Σ_{j≤i} a_j (cos φ_j, sin φ_j),
-φ_j = q_1 + … + q_j, evaluated from the plant model's own expressions
-(fjr_plant.geometry), as are σ and the surface (any shape of fjr_plant.constraint:
-the line n·x = d, the circle |x − c| = r). ``arm/links`` is the strip base → tips,
-``arm/joints`` the base and joint points. ``arm/rotors``: at each joint a tick of length
-``0.3 a_i`` at angle ``φ_{i−1} + q_i + deflection_scale (q_m,i − q_i)``, so its angle to
-link i is the scaled spring deflection. ``arm/contact_force``: the surface's force on the
-end effector, ``force_arrow_scale`` m/N, from the end effector. ``arm/reference``: the end effector at
-the reference — the independent joints at q2d and the dependent ones solved (Newton,
-from the measured angles) so that the end effector is on the surface; not drawn if that
-fails. ``arm/desired_force``: the desired surface force −n λd at the reference point
-(n the unit normal there, into the surface; first constraint row).
+recorder node converts messages and calls it, :func:`log_run` calls it on a whole
+:class:`fjr_control.rundata.RunData`, so both write the same entity paths (they mirror the
+topics and joint names; docs/interfaces.md lists them), timelines (``sim_time`` from the
+stamps, ``command_index``) and blueprint (the paper's Figs. 2–5, the error signals, the 2D
+arm drawn from the plant model's own kinematics and any constraint surface). Rows are
+buffered per topic and sent as one Arrow record batch per entity at each :meth:`flush`
+(``rr.log`` per value was too slow at 1 kHz; bench/README.md has the figures).
 """
 
 from __future__ import annotations
