@@ -31,6 +31,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
+BAD_DIR = REPO / "test" / "configs" / "bad"     # one broken parameter file per start-up failure
 
 DOMAIN_IDS = range(1, 102)           # 1..101
 _domain_counter = itertools.count()
