@@ -242,4 +242,6 @@ def loop_parameters() -> list[Param]:
               min=-1, max=1023),
         Param("stats_path", "string", "", "If set: a JSON file with the loop's counts and timing, "
               "written at exit."),
+        Param("managed", "bool", False, "Lifecycle: false = configure and activate at start-up; true = wait "
+              "in 'unconfigured' for a lifecycle manager (configure, activate, deactivate, cleanup, shutdown)."),
     ]

@@ -86,6 +86,13 @@ class Loop:
                 events.add_entity(handler)
         return sub
 
+    def unsubscribe_all(self) -> None:
+        """Destroy the hot-path subscriptions (a lifecycle cleanup)."""
+        for entry in self._hot:
+            self.node.destroy_subscription(entry[0])
+        self._hot.clear()
+        self._ws = None
+
     def set_wakes(self, sub, wakes: bool) -> None:
         for entry in self._hot:
             if entry[0] is sub:

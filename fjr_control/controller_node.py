@@ -24,7 +24,7 @@ import casadi as cs
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -88,12 +88,74 @@ def lambda_from_wrench_function(robot: FlexibleJointRobot, p, *, compiled: bool 
     return f
 
 
-class ControllerNode(Node):
+class ControllerNode(LifecycleNode):
     """The controller (node name ``controller``); see docs/interfaces.md."""
 
     def __init__(self, **kwargs):
         super().__init__("controller", **kwargs)
-        v = self.values = declare_schema_parameters(self, CONTROLLER_SCHEMA)
+        self.values = declare_schema_parameters(self, CONTROLLER_SCHEMA)   # a bad file: exit 2 here
+        from fjr_common.rt_loop import Loop
+        self.loop = Loop(self, self.values["loop"])   # serves the lifecycle and parameter services too
+        #: Completed with the exit code when the node must stop (a start-up check failed, shutdown).
+        self.done = Future()
+        self.failure: Exception | None = None
+        self._configured = self._active = False
+        self._answered = self._refused = self._stale_events = self._deadline_misses = self._restarts = 0
+        self._stale = False
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._diag = diag.Diagnostics(self, "controller", self._health)
+        self._diag_counts = (0, 0, 0)            # answered, refused, stale at the last report
+        if not self.values["managed"]:           # configure and activate at once (ros2 run as usual)
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise self.failure or ParameterError("controller: configuration failed")
+            self.trigger_activate()
+
+    # -- lifecycle (docs/interfaces.md): configure builds, activate answers, deactivate falls silent
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        try:
+            self._configure()
+        except ParameterError as e:
+            self.failure = e
+            if self.values["managed"]:           # else the start fails with it: one line, exit 2
+                self.get_logger().error(f"configure failed: {e}")
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        self.sc.reset()                          # the next state starts the law: start blend from it
+        self._stale = False
+        self._last_valid_wall = None
+        self._active = True
+        self.get_logger().info("active: answering joint states (the next one starts the law)")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        if self.sc.started:                      # one safe command at the last state, then silence
+            self._publish_safe(self.sc.last_ns or 0, STALE)
+        self._active = False
+        self._set_pending(None)
+        self.get_logger().info("inactive: safe command sent; joint states are no longer answered")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        self.loop.unsubscribe_all()
+        for pub in (self._cmd_pub, self._state_pub):
+            self.destroy_publisher(pub)
+        self._configured = False
+        self.get_logger().info("cleaned up: law, subscriptions and publishers released")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        if self._active and self.sc.started:
+            self._publish_safe(self.sc.last_ns or 0, STALE)
+        self._active = False
+        if not self.done.done():
+            self.done.set_result(0)
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
+        """Build the law from the parameters, the messages, publishers and subscriptions."""
+        v = self.values
         ctrl = self.ctrl = build_controller(v)
         self.sc = SampledController(ctrl)
         robot = ctrl.robot
@@ -147,7 +209,6 @@ class ControllerNode(Node):
         self._told_waiting: int | None = None
         self._last_valid_wall: float | None = None
         self._next_watchdog = 0.0
-        self.failure: Exception | None = None
 
         # Messages, allocated once; float64[] fields are refilled in place through numpy views.
         st = self._st = ControllerState()
@@ -167,8 +228,6 @@ class ControllerNode(Node):
                         (self._sv["tau_raw"], out["tau"])]
         self._law_fields = [a for a, _ in self._copies] + [self._sv["e_lambda"]]
 
-        from fjr_common.rt_loop import Loop
-        self.loop = Loop(self, v["loop"])
         self._cmd_pub = self.create_publisher(Float64MultiArray, v["command_topic"], COMMAND_DEPTH)
         self._state_pub = self.create_publisher(ControllerState, "~/state", COMMAND_DEPTH)
         # The joint state wakes the loop; the wrench (published first by the plant) is taken with it,
@@ -177,13 +236,7 @@ class ControllerNode(Node):
                                                wakes=False, raw=True)
         self.loop.subscribe(JointState, v["joint_states_topic"], self._on_joint_state, STATE_DEPTH, raw=True)
         self._js_reader = JointStateReader()   # both are taken raw and parsed in place (fjr_common/cdr.py)
-
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._diag = diag.Diagnostics(self, "controller", self._health)
-        self._diag_counts = (0, 0, 0)            # answered, refused, stale at the last report
-
-        #: Completed with the exit code when the node must stop (a start-up check failed).
-        self.done = Future()
+        self._configured = True
         self.get_logger().info(
             f"{n}-link controller, {v['constraint.kind']} constraint, joints {v['joint_names']} / "
             f"{v['rotor_joint_names']}, start blend {v['start.blend_time_s']:g} s, loop '{v['loop']}'; "
@@ -193,12 +246,12 @@ class ControllerNode(Node):
     # -- the loop ---------------------------------------------------------------------------
     def spin(self) -> None:
         """Answer states until ``done`` or shutdown; the watchdog between waits."""
-        period = self.values["state_timeout_s"] / WATCHDOG_TICKS
         loop = self.loop
         while not self.done.done() and loop.ok():
+            period = self.values["state_timeout_s"] / WATCHDOG_TICKS
             loop.spin_once(period)
             now = time.monotonic()
-            if now >= self._next_watchdog:
+            if self._active and now >= self._next_watchdog:
                 self._next_watchdog = now + period
                 self._on_watchdog(now)
 
@@ -242,6 +295,8 @@ class ControllerNode(Node):
         return None
 
     def _on_wrench(self, raw: bytes) -> None:
+        if not self._active:
+            return                               # inactive (lifecycle): taken, not used
         try:
             self._w_ns, self._w_fx, self._w_fy, _ = parse_wrench_stamped(raw)
         except CdrError as e:            # cannot come through a typed topic
@@ -253,6 +308,8 @@ class ControllerNode(Node):
             self._decide(ns, entry, wait=False)
 
     def _on_joint_state(self, raw: bytes) -> None:
+        if not self._active:
+            return                               # inactive (lifecycle): silence
         entry = time.perf_counter()
         try:
             ns, names, pos, vel, _ = self._js_reader.parse(raw)
@@ -475,7 +532,9 @@ class ControllerNode(Node):
             self.get_logger().warning(f"parameter change refused: {e}")
             return SetParametersResult(successful=False, reason=str(e))
         changed = {k: new[k] for k in new if new[k] != self.values[k]}
-        if changed:
+        if changed and not self._configured:     # the law is built from them at configure
+            self.values = new
+        elif changed:
             restart = any(k.startswith("reference.") for k in changed) and self.sc.started
             self._apply(new, restart=restart)
             self.get_logger().info("parameters set between two control steps: "
@@ -524,6 +583,8 @@ class ControllerNode(Node):
                   "answered_last_s": answered - a0, "loop": self.values["loop"]}
         if self.failure is not None:
             return diag.ERROR, f"stopped: {self.failure}", values
+        if not self._active:
+            return diag.WARN, "inactive (lifecycle: " + ("configured" if self._configured else "unconfigured") + ")", values
         if self._stale:
             return diag.ERROR, f"stale: no accepted joint state for over {self.values['state_timeout_s']:g} s", values
         if not self.sc.started:

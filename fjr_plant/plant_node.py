@@ -25,13 +25,14 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rclpy.duration import Duration
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState
+from fjr_common.params import ParameterError
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
 from fjr_common import diagnostics as diag
 from fjr_common.cdr import CdrError, JointStateWriter, WrenchStampedWriter, parse_float64_multiarray
@@ -70,12 +71,64 @@ def _percentiles(a) -> dict | None:
             "p99.9_ms": float(np.percentile(x, 99.9)), "max_ms": float(x.max()), "count": int(x.size)}
 
 
-class PlantNode(Node):
+class PlantNode(LifecycleNode):
     """The simulated robot (node name ``plant``); see docs/interfaces.md."""
 
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
-        v = self.values = declare_schema_parameters(self, PLANT_SCHEMA)
+        self.values = declare_schema_parameters(self, PLANT_SCHEMA)   # a bad file: exit 2 here
+        self.loop = Loop(self, self.values["loop"])   # serves the lifecycle and parameter services too
+        #: Completed (with exit code 0) when duration_s is reached, or at a lifecycle shutdown.
+        self.done = Future()
+        self.failure: Exception | None = None
+        self._configured = self._active = False
+        self._diag = diag.Diagnostics(self, "plant", self._health)
+        if not self.values["managed"]:           # configure and activate at once (ros2 run as usual)
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise self.failure or ParameterError("plant: configuration failed")
+            self.trigger_activate()
+
+    # -- lifecycle (docs/interfaces.md): configure builds, activate runs the clock, deactivate pauses
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        try:
+            self._configure()
+        except ParameterError as e:
+            self.failure = e
+            if self.values["managed"]:           # else the start fails with it: one line, exit 2
+                self.get_logger().error(f"configure failed: {e}")
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        if self._started and not self.lockstep:  # resume: the clock re-based, sim time goes on from k·dt
+            self._t0 = time.monotonic() - self._k * self.dt - self._offset
+        self._active = True
+        self.get_logger().info("active" + (" again: the simulation goes on" if self._started else ""))
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        self._active = False
+        self.get_logger().info("inactive: the simulation is paused, nothing is published")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        self.loop.unsubscribe_all()
+        for pub in (self._wrench_pub, self._js_pub, self._cs_pub, self._clock_pub):
+            if pub is not None:
+                self.destroy_publisher(pub)
+        self._configured = False
+        self.get_logger().info("cleaned up: the simulation, publishers and subscription released")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        self._active = False
+        if not self.done.done():
+            self.done.set_result(0)
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
+        """Build the simulation from the parameters, its messages, publishers and subscription."""
+        v = self.values
         self.plant = plant = build_plant(v)       # ParameterError if q(0) cannot be placed
         sim = plant.sim
         n = self.n = plant.n
@@ -154,7 +207,6 @@ class PlantNode(Node):
         self._clock_msg = ClockMsg()
         self._clock_msg.clock = self._stamp
 
-        self.loop = Loop(self, v["loop"])
         self._wrench_pub = self.create_publisher(WrenchStamped, "contact_wrench", PUBLISHER_DEPTH)
         self._js_pub = self.create_publisher(JointState, "joint_states", PUBLISHER_DEPTH)
         self._cs_pub = self.create_publisher(ConstraintState, "constraint_state", PUBLISHER_DEPTH)
@@ -163,11 +215,7 @@ class PlantNode(Node):
         self.loop.subscribe(Float64MultiArray, "effort_controller/commands", self._on_command, COMMAND_DEPTH,
                             raw=True)
 
-        self._diag = diag.Diagnostics(self, "plant", self._health)
         self._diag_counts = (0, 0, 0, 0)         # published, refused, late ticks, timeouts at the last report
-
-        #: Completed (with exit code 0) when duration_s is reached.
-        self.done = Future()
         self._finished = False
         self._started = False            # state 0 published
         self._awaiting = False           # lockstep: the latest published state awaits its answer
@@ -178,6 +226,7 @@ class PlantNode(Node):
             f" ({v['substeps']} RK4 sub-steps), λ(0) = {self._measure()[0].tolist()}, "
             f"safe torque '{v['safe_torque']}'"
             + (f", stops at t = {v['duration_s']:g} s" if self._final_step is not None else ""))
+        self._configured = True
 
     # -- commands ------------------------------------------------------------------------
     def _accept(self, data) -> bool:
@@ -210,7 +259,7 @@ class PlantNode(Node):
 
     def _on_command(self, raw: bytes) -> None:
         """A std_msgs/Float64MultiArray, serialized (taken raw; fjr_common/cdr.py)."""
-        if self._finished or not self._started:
+        if self._finished or not self._started or not self._active:
             self._ignored += 1           # before state 0 nothing can be an answer
             return
         arrival = time.monotonic()
@@ -332,21 +381,29 @@ class PlantNode(Node):
 
     # -- the loop ---------------------------------------------------------------------------
     def spin(self) -> None:
-        """Wait for the subscribers, publish state 0, then run the timing mode until done."""
+        """While active: wait for the subscribers, publish state 0, run the timing mode; while
+        inactive (lifecycle) only the services are served. Until done or shutdown."""
         loop = self.loop
-        while not self.done.done() and loop.ok() and not self._subscribers_ready():
-            loop.spin_once(SUBSCRIBER_POLL_S)
-        if self.done.done() or not loop.ok():
-            return
-        self.get_logger().info(f"{self._js_pub.get_subscription_count()} subscriber(s) on joint_states, "
-                               f"{self._cs_pub.get_subscription_count()} on constraint_state: publishing state 0")
-        self._started = True
-        self._t0 = time.monotonic()
-        self._publish_state()
-        if self.lockstep:
-            self._spin_lockstep()
-        else:
-            self._spin_realtime()
+        while not self.done.done() and loop.ok():
+            if not self._active:
+                loop.spin_once(SUBSCRIBER_POLL_S)
+                continue
+            if not self._started:
+                if not self._subscribers_ready():
+                    loop.spin_once(SUBSCRIBER_POLL_S)
+                    continue
+                self.get_logger().info(
+                    f"{self._js_pub.get_subscription_count()} subscriber(s) on joint_states, "
+                    f"{self._cs_pub.get_subscription_count()} on constraint_state: publishing state 0")
+                self._started = True
+                self._t0 = time.monotonic()
+                self._publish_state()
+            elif self.lockstep and self._awaiting:
+                self._publish_state()            # resumed: offer the current state again
+            if self.lockstep:
+                self._spin_lockstep()
+            else:
+                self._spin_realtime()
 
     def _subscribers_ready(self) -> bool:
         v = self.values
@@ -365,12 +422,19 @@ class PlantNode(Node):
         t0 = self._t0
         timeout = self.values["command_timeout_periods"]
         final = self._final_step
-        while not self.done.done() and loop.ok():
+        while not self.done.done() and loop.ok() and self._active:
+            t0 = self._t0                        # re-based when the plant is activated again
             deadline = t0 + (self._k + 1) * dt
             now = time.monotonic()
-            while now < deadline:
+            while now < deadline and self._active:
                 loop.spin_once(deadline - now)
                 now = time.monotonic()
+            if not self._active:                 # deactivated mid-period: integrate up to now, then pause
+                into = min(now - (t0 + self._k * dt), dt)
+                if self._offset < into < dt:
+                    sim.advance(self._tau, into - self._offset)
+                    self._offset = into
+                break
             periods = int((now - t0) / dt) - self._k
             if final is not None:
                 periods = min(periods, final - self._k)
@@ -411,7 +475,7 @@ class PlantNode(Node):
         on the safe torque."""
         loop = self.loop
         limit = self.values["lockstep_timeout_s"]
-        while not self.done.done() and loop.ok():
+        while not self.done.done() and loop.ok() and self._active:
             left = self._awaiting_since + limit - time.monotonic()
             if left > 0:
                 loop.spin_once(min(left, 0.1))
@@ -438,12 +502,16 @@ class PlantNode(Node):
         """/diagnostics: ERROR while the command watchdog holds the safe torque, WARN for late
         ticks, refused commands or the safe torque in the last second (or before the loop
         runs), else OK."""
+        if not self._configured:
+            return diag.WARN, "unconfigured (lifecycle)", {}
         c = (self._published, self._refused, self._late_ticks, self._timeouts)
         d = [a - b for a, b in zip(c, self._diag_counts)]
         self._diag_counts = c
         values = {"states_published": c[0], "refused_commands": c[1], "late_ticks": c[2], "command_timeouts": c[3],
                   "skipped_states": self._skipped, "safe_torque_active": self._safe_active,
                   "timing_mode": self.values["timing_mode"], "max_abs_sigma": float(self._max_sigma.max())}
+        if not self._active:
+            return diag.WARN, "inactive (lifecycle): paused", values
         if not self._started:
             return diag.WARN, "waiting for subscribers before state 0", values
         if self._timed_out:

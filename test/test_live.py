@@ -1,6 +1,7 @@
 """Parameters tuned on a running loop, and the nodes' health on /diagnostics (real processes).
 
-A realtime plant and the controller run ``config/tuned.yaml``. Through the standard
+A lockstep plant and the controller run ``config/tuned.yaml`` (lockstep: the figures do not
+depend on the machine's load; the parameter path is the same in realtime). Through the standard
 parameter services (what ``ros2 param set`` and rqt_reconfigure call): a reference and a
 gain change take effect in ``controller/state``; a bad value is refused with the
 schema's reason and the old value stays; a read-only parameter is refused as such.
@@ -45,12 +46,13 @@ def get_array(probe, name):
 def test_live_parameters_and_diagnostics(launch_node, probe):
     states = probe.subscribe(ControllerState, "controller/state", depth=1)
     diags = probe.subscribe(DiagnosticArray, "/diagnostics", depth=50)
-    launch_node("controller", "--ros-args", "--params-file", str(TUNED), "-p", "use_sim_time:=false",
-                name="controller")
-    launch_node("plant", "--ros-args", "--params-file", str(TUNED), "-p", "timing_mode:=realtime", name="plant")
-    assert probe.spin_until(lambda: len(states) and states.last.rho > 0 and states.last.status in (0, 4),
-                            START_TIMEOUT)
-    probe.spin_for(2.0)                                   # past the 1 s start blend
+    launch_node("controller", "--ros-args", "--params-file", str(TUNED), name="controller")
+    launch_node("plant", "--ros-args", "--params-file", str(TUNED), "-p", "start_after_subscribers:=1",
+                name="plant")
+
+    def sim_time():
+        return states.last.header.stamp.sec + 1e-9 * states.last.header.stamp.nanosec if len(states) else -1.0
+    assert probe.spin_until(lambda: sim_time() > 2.0, START_TIMEOUT + 30)   # past the 1 s start blend
     before = states.last
     t_before = before.header.stamp.sec + 1e-9 * before.header.stamp.nanosec
     q2d_offset = np.pi / 4                                # the file's offset
@@ -81,8 +83,9 @@ def test_live_parameters_and_diagnostics(launch_node, probe):
     res = set_params(probe, double_array("link_lengths", [1.0, 2.0]))
     assert not res.results[0].successful and "read-only" in res.results[0].reason.lower(), res.results[0].reason
 
-    # the loop kept running and converges on the new reference
-    probe.spin_for(2.0)
+    # the loop kept running and converges on the new reference (the re-start's blend is 1 s)
+    t_set = sim_time()
+    assert probe.spin_until(lambda: sim_time() > t_set + 2.5, 60)
     last = states.last
     assert last.status in (0, 4) and abs(last.e_p[0]) < 5e-3, (last.status, list(last.e_p))
 
@@ -97,5 +100,5 @@ def test_live_parameters_and_diagnostics(launch_node, probe):
     assert ctl.level == DiagnosticStatus.OK, ctl.message
     assert int({kv.key: kv.value for kv in ctl.values}["answered"]) > 1000
     plant = latest["fjr: /plant"]
-    assert plant.level in (DiagnosticStatus.OK, DiagnosticStatus.WARN), plant.message   # WARN: a late tick
+    assert plant.level == DiagnosticStatus.OK, plant.message
     assert int({kv.key: kv.value for kv in plant.values}["states_published"]) > 1000
