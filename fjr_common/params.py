@@ -161,10 +161,13 @@ class Schema:
         return values
 
     def markdown_table(self) -> str:
-        rows = ["| parameter | type | default | range | unit | description |",
-                "|---|---|---|---|---|---|"]
+        """The README's table; a 'live' column when some parameters may be set at run time."""
+        live = any(not p.read_only for p in self.params)
+        rows = ["| parameter | type | default | range | unit |" + (" live |" if live else "") + " description |",
+                "|---|---|---|---|---|" + ("---|" if live else "") + "---|"]
         for p in self.params:
-            rows.append(f"| `{p.name}` | {p.type} | `{p.default!r}` | {p.doc_range()} | {p.unit} | {p.description} |")
+            mark = (" ✓ |" if not p.read_only else " |") if live else ""
+            rows.append(f"| `{p.name}` | {p.type} | `{p.default!r}` | {p.doc_range()} | {p.unit} |{mark} {p.description} |")
         return "\n".join(rows)
 
 
