@@ -14,14 +14,13 @@ so the recorder's receive time minus the stamp is the delivery lag. Three runs, 
 after the other, each in its own ROS domain (localhost only):
 
 * **baseline**: the same publisher and a bare subscriber process (``--counter``: the
-  same five reliable depth-1000 subscriptions on the recorder's executor, each callback
-  only counts) — the cost of receiving the messages in rclpy at all, for the ratio;
-* **recorder**, once per ``--executors`` entry (default ``events,single_threaded``): the
-  same publisher and ``recorder`` (sink=save, defaults otherwise: flush every 0.1 s,
-  the arm every 10th state) for ``--seconds``;
-* **closed loop** (unless ``--no-loop``): the real plant (realtime, 1 kHz,
-  ``duration_s`` = seconds) and controller (config/paper.yaml) with the recorder:
-  the recorder's CPU there, and whether it got every state the plant published.
+  same five reliable subscriptions in the recorder's loop style — raw takes of all that
+  arrived every 10 ms — each message only counted): the cost of receiving the messages in
+  rclpy at all, for the ratio;
+* **recorder**, once per ``--loops`` entry (default ``waitset,executor``): the same
+  publisher and ``recorder`` (sink=save, defaults otherwise) for ``--seconds``;
+* **closed loop** (with ``--closed-loop``): the real plant and controller with the
+  recorder (bench_realtime.py measures that loop in full).
 
 Measured: CPU share of each process over the steady part of the run (psutil,
 user+system CPU seconds / wall seconds, in % of one core); the recorder's receive lag
@@ -125,35 +124,30 @@ def run_publisher(rate_hz: float, seconds: float, wait_subscribers: int, report:
     rclpy.try_shutdown()
 
 
-def run_counter(report: str, executor: str) -> None:
-    """Subscribe the five topics like the recorder (reliable, depth 1000, its executor); only count."""
+def run_counter(report: str, loop: str) -> None:
+    """Subscribe the five topics like the recorder (reliable, depth 10000, its loop: 'waitset' =
+    fjr_common.rt_loop, raw, every 10 ms take all; 'executor' = SingleThreadedExecutor); only count."""
     from geometry_msgs.msg import WrenchStamped
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
     from fjr.msg import ConstraintState, ControllerState
+    from fjr_common.rt_loop import Loop
 
     stop = _stop_flag()
     node = _node("bench_counter")
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE)
     counts = dict.fromkeys(TOPICS, 0)
     types = (JointState, WrenchStamped, ConstraintState, Float64MultiArray, ControllerState)
+    lp = Loop(node, loop)
     for t, name in zip(types, TOPICS):
-        node.create_subscription(t, name, lambda _m, n=name: counts.__setitem__(n, counts[n] + 1), qos)
-    if executor == "events":
-        from rclpy.experimental import EventsExecutor
-
-        ex = EventsExecutor()
-    else:
-        ex = SingleThreadedExecutor()
-    ex.add_node(node)
+        lp.subscribe(t, name, lambda _m, n=name: counts.__setitem__(n, counts[n] + 1), qos, wakes=False, raw=True)
     while not stop:
-        ex.spin_once(timeout_sec=0.1)
+        lp.spin_once(0.01 if loop == "waitset" else 0.1)
     end = time.monotonic() + 1.0
     while time.monotonic() < end:
-        ex.spin_once(timeout_sec=0.05)
+        lp.spin_once(0.01)
     Path(report).write_text(json.dumps({"counts": counts}))
 
 
@@ -225,10 +219,10 @@ def _steady(procs: list[Proc], seconds: float, warmup: float) -> float:
     return span
 
 
-def baseline_run(work: Path, domain: int, seconds: float, rate: float, executor: str) -> dict:
+def baseline_run(work: Path, domain: int, seconds: float, rate: float, loop: str) -> dict:
     env = _env(domain)
     rep = work / "counter.json"
-    counter = Proc([sys.executable, __file__, "--counter", "--executor", executor, "--report", str(rep)], env,
+    counter = Proc([sys.executable, __file__, "--counter", "--loop", loop, "--report", str(rep)], env,
                    work / "counter.log")
     pub, pub_rep = _publisher(env, work, "baseline", seconds, rate)
     _wait_started(pub_rep, pub, 60)
@@ -236,7 +230,7 @@ def baseline_run(work: Path, domain: int, seconds: float, rate: float, executor:
     cpu = {"counter": counter.share(), "publisher": pub.share()}
     pub.p.wait(seconds + 30)
     counter.stop()
-    return {"executor": executor, "cpu_percent": cpu, "publisher": json.loads(pub_rep.read_text()),
+    return {"loop": loop, "cpu_percent": cpu, "publisher": json.loads(pub_rep.read_text()),
             "counts": json.loads(rep.read_text())["counts"]}
 
 
@@ -250,11 +244,11 @@ def _wait_started(report: Path, pub: Proc, timeout: float) -> None:
         time.sleep(0.05)
 
 
-def recorder_run(work: Path, domain: int, seconds: float, rate: float, executor: str) -> dict:
+def recorder_run(work: Path, domain: int, seconds: float, rate: float, loop: str) -> dict:
     env = _env(domain)
     rrd, stats = work / "bench.rrd", work / "stats.json"
     rec = Proc([_exe("recorder"), "--ros-args", "-p", "sink:=save", "-p", f"path:={rrd}",
-                "-p", f"stats_path:={stats}", "-p", f"executor:={executor}"], env, work / "recorder.log")
+                "-p", f"stats_path:={stats}", "-p", f"loop:={loop}"], env, work / "recorder.log")
     pub, pub_rep = _publisher(env, work, "recorder", seconds, rate)
     _wait_started(pub_rep, pub, 60)
     _steady([rec, pub], seconds, warmup=1.0)
@@ -268,7 +262,7 @@ def recorder_run(work: Path, domain: int, seconds: float, rate: float, executor:
     sent = json.loads(pub_rep.read_text())
     size = rrd.stat().st_size
     sim_s = sent["sent_per_topic"] / rate
-    out = {"executor": executor, "cpu_percent": cpu, "publisher": sent, "recorder_exit_code": code,
+    out = {"loop": loop, "cpu_percent": cpu, "publisher": sent, "recorder_exit_code": code,
            "stop_time_s": stop_s,
            "counts": st["counts"], "dropped": {k: sent["sent_per_topic"] - v for k, v in st["counts"].items()},
            "lag_receive_minus_stamp": st["lag_receive_minus_stamp"], "flushes": st["flushes"],
@@ -351,13 +345,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of each run (default 60)")
     ap.add_argument("--rate", type=float, default=1000.0, help="messages per topic per second (default 1000)")
-    ap.add_argument("--no-loop", action="store_true", help="skip the closed-loop run (plant + controller)")
+    ap.add_argument("--closed-loop", action="store_true", help="also a closed-loop run (plant + controller + "
+                    "recorder; bench_realtime.py measures that loop in full)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the bare-subscriber baseline")
     ap.add_argument("--loop-only", action="store_true", help="only the closed-loop run (results not written)")
-    ap.add_argument("--executors", default="events,single_threaded",
-                    help="recorder runs, one per executor (default events,single_threaded; the first is "
-                         "also the baseline's)")
-    ap.add_argument("--executor", default="events", help=argparse.SUPPRESS)
+    ap.add_argument("--loops", default="waitset,executor",
+                    help="recorder runs, one per loop style (default waitset,executor; the first is also the "
+                         "baseline's)")
+    ap.add_argument("--loop", default="waitset", help=argparse.SUPPRESS)
     ap.add_argument("--publisher", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--counter", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--subscribers", type=int, default=1, help=argparse.SUPPRESS)
@@ -367,25 +362,25 @@ def main() -> int:
         run_publisher(a.rate, a.seconds, a.subscribers, a.report)
         return 0
     if a.counter:
-        run_counter(a.report, a.executor)
+        run_counter(a.report, a.loop)
         return 0
 
     from bench.common import write_results
 
     base_domain = 150 + os.getpid() % 60    # 150..209: apart from the tests' 1..101
-    executors = [] if a.loop_only else [e for e in a.executors.split(",") if e]
+    executors = [] if a.loop_only else [e for e in a.loops.split(",") if e]
     results: dict = {"seconds": a.seconds, "rate_hz": a.rate,
                      "load_average_1min_at_start": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory(prefix="fjr_bench_recorder_") as tmp:
         work = Path(tmp)
         if not a.no_baseline and executors:
-            print(f"baseline: bare subscriber ({executors[0]} executor), {a.seconds:g} s ...", flush=True)
+            print(f"baseline: bare subscriber ({executors[0]} loop), {a.seconds:g} s ...", flush=True)
             results["baseline"] = baseline_run(work, base_domain, a.seconds, a.rate, executors[0])
         for k, ex in enumerate(executors):
-            print(f"recorder ({ex} executor): {a.seconds:g} s ...", flush=True)
+            print(f"recorder ({ex} loop): {a.seconds:g} s ...", flush=True)
             results["recorder" if k == 0 else f"recorder_{ex}"] = recorder_run(
                 work, base_domain + 1 + k, a.seconds, a.rate, ex)
-        if not a.no_loop:
+        if a.closed_loop or a.loop_only:
             print(f"closed loop: plant + controller + recorder, {a.seconds:g} s ...", flush=True)
             try:
                 results["closed_loop"] = loop_run(work, base_domain + 9, a.seconds)
@@ -396,7 +391,7 @@ def main() -> int:
     for key in [k for k in results if k.startswith("recorder")]:
         r = results[key]
         lag = r["lag_receive_minus_stamp"]["joint_states"]
-        ex = r["executor"]
+        ex = r["loop"]
         rows += [(f"[{ex}] publisher achieved", f"{r['publisher']['achieved_hz']:.0f} Hz × 5 topics"),
                  (f"[{ex}] recorder CPU", f"{r['cpu_percent']['recorder']:.1f} % of one core"),
                  (f"[{ex}]   of which sending to Rerun", f"{100 * r['flush_total_s'] / a.seconds:.1f} % "
@@ -408,7 +403,7 @@ def main() -> int:
                  (f"[{ex}] .rrd size", f"{r['rrd_MB_per_simulated_s']:.2f} MB per simulated s")]
     if "baseline" in results and "recorder" in results:
         b = results["baseline"]["cpu_percent"]["counter"]
-        rows.append((f"[{results['baseline']['executor']}] bare subscriber CPU (baseline)",
+        rows.append((f"[{results['baseline']['loop']}] bare subscriber CPU (baseline)",
                      f"{b:.1f} % → recorder / baseline = {results['recorder']['cpu_percent']['recorder'] / b:.2f}"))
     c = results.get("closed_loop")
     if c and "error" not in c:
