@@ -134,6 +134,10 @@ CONTROLLER_SCHEMA = Schema("controller", [
           min=0.0, unit="rad/s"),
     Param("max_abs_force", "double", 1e4, "Plausibility: a wrench with |F_x| or |F_y| above this: the state "
           "it would answer is refused.", min=0.0, unit="N"),
+    Param("min_partition_condition", "double", 0.05, "A state where |det A1|/‖A‖^m (A1: the dependent "
+          "columns of the constraint Jacobian A) is below this is refused with the safe command before the "
+          "law divides by A1: near the configuration where the dependent joint cannot move the end effector "
+          "along the normal (the paper's start: 0.90; at 0.014 the law asked for 2e20 N·m).", min=0.0, max=1.0),
     Param("max_stamp_step_s", "double", 1.0, "A state stamped more than this after the last accepted one is "
           "refused (a far-future stamp would make every later state 'older'). If states keep being refused "
           "for their stamps for state_timeout_s, the controller re-starts from the current state (new time "
@@ -151,7 +155,7 @@ LIVE_PARAMETERS = frozenset(
     {"psi", "beta1", "beta2", "Lambda", "eta1", "eta2", "eta3", "eta4", "dphi_bar", "dN_bar", "dw_bar",
      "u", "v_rho", "rho_max", "link_mass_estimates", "torque_limit", "torque_rate_limit",
      "state_timeout_s", "wrench_max_age_s", "max_abs_joint_position", "max_abs_joint_velocity",
-     "max_abs_force", "max_stamp_step_s"}
+     "max_abs_force", "max_stamp_step_s", "min_partition_condition"}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith("reference.")}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith(("rigid_", "pdpi_"))})
 CONTROLLER_SCHEMA = CONTROLLER_SCHEMA.with_live(LIVE_PARAMETERS)

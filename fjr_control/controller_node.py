@@ -64,9 +64,11 @@ def _view(buf: array.array) -> np.ndarray:
     return np.frombuffer(buf, dtype=np.float64)
 
 
-def lambda_from_wrench_function(robot: FlexibleJointRobot, p, *, compiled: bool | None = None) -> CompiledFunction:
-    """λ from the measured contact force, for any constraint shape: one generated function
-    ``(q, F, p) → λ`` (inputs 0, 1, 2; ``p`` filled here once).
+def lambda_from_wrench_function(robot: FlexibleJointRobot, p, dependent, *,
+                                compiled: bool | None = None) -> CompiledFunction:
+    """λ from the measured contact force, for any constraint shape, and the partition's
+    conditioning: one generated function ``(q, F, p) → (λ, |det A1|/‖A‖^m)`` (inputs 0, 1, 2;
+    ``p`` filled here once).
 
     The surface's force on the end effector is ``F = Gᵀ λ`` with ``G = ∂σ/∂x`` at the contact
     point x_ee(q) (the model's own forward kinematics at the measured q; constraint.py signs:
@@ -82,8 +84,14 @@ def lambda_from_wrench_function(robot: FlexibleJointRobot, p, *, compiled: bool 
     c = P[robot.layout.constraint]
     G = cs.substitute(cs.jacobian(robot.constraint.sigma(xs, c), xs), xs, robot.end_effector(q, P))
     lam = G @ F / (G @ G.T) if robot.m == 1 else cs.solve(G @ G.T, G @ F)
-    f = compile_function(cs.Function(f"fjr_lambda_from_wrench_{robot.constraint.kind}_{robot.n}", [q, F, P],
-                                     [cs.densify(lam)]), compiled=compiled)
+    # the partition's conditioning: |det A1| / ‖A‖^m (A1 the dependent columns of A = ∂σ/∂q),
+    # 0 where Ω' = −A1⁻¹ A2 does not exist; 1 for A1 alone carrying A (the paper's start: 0.9)
+    A = robot.A(q, P)
+    A1 = A[:, dependent]
+    cond = cs.fabs(cs.det(A1)) / cs.norm_fro(A) ** robot.m
+    f = compile_function(cs.Function(f"fjr_lambda_from_wrench_{robot.constraint.kind}_{robot.n}_"
+                                     + "_".join(map(str, dependent)), [q, F, P],
+                                     [cs.densify(lam), cs.densify(cond)]), compiled=compiled)
     f.inputs[2][:] = np.asarray(p, float)
     return f
 
@@ -163,9 +171,9 @@ class ControllerNode(LifecycleNode):
         k = n - m
         self.n, self.m = n, m
         # λ from the wrench at the measured q, through the surface normal at the contact point
-        self._lam_f = lambda_from_wrench_function(robot, ctrl.law.p0)
+        self._lam_f = lambda_from_wrench_function(robot, ctrl.law.p0, ctrl.partition.dependent)
         self._lam_q, self._lam_F = self._lam_f.inputs[0], self._lam_f.inputs[1]
-        self._lam_out = self._lam_f.outputs[0]
+        self._lam_out, self._cond_out = self._lam_f.outputs
         self._ind = list(ctrl.partition.independent)
         self._finite = np.zeros(3 * n + k + m, dtype=bool)
         # plausibility bounds of X = (q, q̇2, q_m, q̇_m, λ); λ is bounded through max_abs_force
@@ -383,6 +391,13 @@ class ControllerNode(LifecycleNode):
         F[1] = fy
         self._lam_f.eval()
         sc.lam[:] = self._lam_out
+        cond = self._cond_out.item(0)
+        if not cond >= self.values["min_partition_condition"]:          # also NaN
+            self._refuse(ns, f"near-singular partition: |det A1|/‖A‖ = {cond:.3g} < min_partition_condition "
+                             f"{self.values['min_partition_condition']:g} at q = {np.round(sc.q, 4).tolist()} "
+                             "(the dependent joint cannot hold the end effector on the surface; the law would "
+                             "divide by A1)")
+            return
         meas = sc.X_measured
         if not np.isfinite(meas, out=self._finite).all():
             i = int(np.argmin(self._finite))
