@@ -19,13 +19,14 @@ from __future__ import annotations
 import gc
 import os
 import resource
+import signal
 import time
 
 from rclpy.callback_groups import CallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-__all__ = ["HotPath", "Loop", "LOOP_STYLES", "apply_realtime", "freeze_gc"]
+__all__ = ["HotPath", "Loop", "LOOP_STYLES", "Publishing", "apply_realtime", "freeze_gc"]
 
 LOOP_STYLES = ("waitset", "executor")
 HOUSEKEEPING_PERIOD_S = 0.02      # parameter services & timers served at most this often (waitset)
@@ -151,8 +152,11 @@ class Loop:
         return n
 
     def housekeeping(self) -> None:
-        """Serve the node's non-hot entities once, without waiting (waitset style)."""
+        """Serve the node's non-hot entities once, without waiting (waitset style); give back a
+        real-time priority dropped by a flood once it is over."""
         self.executor.spin_once(timeout_sec=0.0)
+        if realtime_dropped:
+            restore_realtime()
 
     def _counting(self, callback):
         """An executor-style callback that counts its messages in :attr:`taken`."""
@@ -173,14 +177,46 @@ class Loop:
         self.executor.shutdown(timeout_sec=1.0)
 
 
+class Publishing:
+    """Publish without letting a refused write end the loop.
+
+    A reliable Fast DDS writer whose history is full of samples an overloaded reader has not
+    acknowledged blocks up to 100 ms and then refuses the write (``RCLError: cannot publish
+    data``: seen under a 10× message flood). The loop goes on; the failures are counted and
+    logged at most once a second. A command that is not sent is covered by the plant's
+    command watchdog.
+    """
+
+    def __init__(self, node):
+        self._node = node
+        self.failures = 0
+        self._logged = -1e9
+
+    def publish(self, pub, msg) -> bool:
+        try:
+            pub.publish(msg)
+            return True
+        except _rclpy.RCLError as e:
+            if not self._node.context.ok():
+                raise                            # shutting down: not ours to hide
+            self.failures += 1
+            now = time.monotonic()
+            if now - self._logged >= 1.0:
+                self._logged = now
+                self._node.get_logger().error(f"publish on {pub.topic_name} failed ({self.failures} so far): "
+                                              f"{str(e).splitlines()[0]}")
+            return False
+
+
 def apply_realtime(priority: int, cpus: list[int] | tuple[int, ...] = ()) -> str:
     """Give every thread of this process SCHED_FIFO ``priority`` (1–99; 0 = leave as is)
     and pin them to ``cpus`` (empty = leave as is). Threads created later inherit both.
 
     Only for loops that always block (a wait with a timeout): a SCHED_FIFO thread that
-    spins starves the machine. As a safety net, RLIMIT_RTTIME ends a real-time thread
-    that runs ``RT_CPU_LIMIT_S`` without blocking (SIGXCPU). Returns what was done, or
-    raises PermissionError/OSError with the reason (the caller reports it).
+    spins starves the machine. As a safety net, RLIMIT_RTTIME signals a real-time thread
+    that runs ``RT_CPU_LIMIT_S`` without blocking (SIGXCPU), and the process drops to normal
+    scheduling (:func:`_drop_realtime`). Returns what was done, or raises
+    PermissionError/OSError with the reason (the caller reports it).
     """
     done = []
     tids = [int(t) for t in os.listdir("/proc/self/task")]
@@ -190,12 +226,53 @@ def apply_realtime(priority: int, cpus: list[int] | tuple[int, ...] = ()) -> str
         done.append(f"CPUs {sorted(set(cpus))}")
     if priority > 0:
         limit = int(RT_CPU_LIMIT_S * 1e6)
-        resource.setrlimit(resource.RLIMIT_RTTIME, (limit, limit + 100_000))
+        resource.setrlimit(resource.RLIMIT_RTTIME, (limit, limit + 2_000_000))
+        signal.signal(signal.SIGXCPU, _drop_realtime)
+        global _rt_priority
+        _rt_priority = priority
         param = os.sched_param(priority)
         for tid in tids:
             os.sched_setscheduler(tid, os.SCHED_FIFO, param)
         done.append(f"SCHED_FIFO {priority} on {len(tids)} threads")
     return ", ".join(done) or "default scheduling"
+
+
+#: Set while the loop has lost its real-time priority (SIGXCPU): the nodes report it.
+realtime_dropped = False
+_rt_priority = 0
+_dropped_at = 0.0
+RT_RESTORE_AFTER_S = 2.0          # a dropped priority is given back this long after the drop
+
+
+def restore_realtime() -> None:
+    """Give a dropped priority back once RT_RESTORE_AFTER_S have passed (called between steps):
+    a flood that is over should not leave the loop starving behind others; one that goes on
+    drops it again."""
+    global realtime_dropped
+    if realtime_dropped and time.monotonic() - _dropped_at >= RT_RESTORE_AFTER_S:
+        realtime_dropped = False
+        for tid in (int(t) for t in os.listdir("/proc/self/task")):
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(_rt_priority))
+            except OSError:
+                pass
+
+
+def _drop_realtime(signum, frame) -> None:
+    """SIGXCPU: a real-time thread ran RT_CPU_LIMIT_S without blocking (a flood of messages
+    keeps the loop busy, or a bug spins it). Drop every thread to normal scheduling — the
+    machine stays responsive, the loop goes on — instead of being killed by the hard limit;
+    :func:`restore_realtime` gives it back later."""
+    global realtime_dropped, _dropped_at
+    realtime_dropped = True
+    _dropped_at = time.monotonic()
+    for tid in (int(t) for t in os.listdir("/proc/self/task")):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+    os.write(2, b"fjr: real-time priority dropped: a thread ran 0.5 s without blocking (SIGXCPU); "
+                b"normal scheduling for 2 s\n")
 
 
 def freeze_gc() -> None:

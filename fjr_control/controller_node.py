@@ -14,6 +14,7 @@ the parameters are ``CONTROLLER_SCHEMA`` (README table).
 from __future__ import annotations
 
 import array
+import collections
 import json
 import math
 import sys
@@ -33,6 +34,7 @@ from fjr.msg import ControllerState
 from fjr_common.cdr import CdrError, JointStateReader, encode_float64_multiarray, parse_wrench_stamped
 from fjr_common.interfaces import command_stamp_label
 from fjr_common import diagnostics as diag
+from fjr_common import rt_loop
 from fjr_common.params import ParameterError
 from fjr_common.ros_params import plain
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
@@ -49,6 +51,7 @@ COMMAND_DEPTH = 10000         # publishers: deep writer history (10 s at 1 kHz) 
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused states
 WATCHDOG_TICKS = 10           # watchdog checks per state_timeout_s
 WAIT_LOG_S = 1.0              # a state waiting this long for its wrench is logged
+RESTART_STAMPS = 10           # a new time base is adopted only after this many strictly increasing refused stamps
 
 OK = ControllerState.STATUS_OK
 REFUSED = ControllerState.STATUS_REFUSED
@@ -67,8 +70,8 @@ def _view(buf: array.array) -> np.ndarray:
 def lambda_from_wrench_function(robot: FlexibleJointRobot, p, dependent, *,
                                 compiled: bool | None = None) -> CompiledFunction:
     """λ from the measured contact force, for any constraint shape, and the partition's
-    conditioning: one generated function ``(q, F, p) → (λ, |det A1|/‖A‖^m)`` (inputs 0, 1, 2;
-    ``p`` filled here once).
+    conditioning and residual: one generated function ``(q, F, p) → (λ, |det A1|/‖A‖^m, |σ(q)|∞)``
+    (inputs 0, 1, 2; ``p`` filled here once).
 
     The surface's force on the end effector is ``F = Gᵀ λ`` with ``G = ∂σ/∂x`` at the contact
     point x_ee(q) (the model's own forward kinematics at the measured q; constraint.py signs:
@@ -89,9 +92,10 @@ def lambda_from_wrench_function(robot: FlexibleJointRobot, p, dependent, *,
     A = robot.A(q, P)
     A1 = A[:, dependent]
     cond = cs.fabs(cs.det(A1)) / cs.norm_fro(A) ** robot.m
+    sigma = cs.norm_inf(robot.sigma(q, P))          # the measured angles on the surface? (Assumption 2)
     f = compile_function(cs.Function(f"fjr_lambda_from_wrench_{robot.constraint.kind}_{robot.n}_"
-                                     + "_".join(map(str, dependent)), [q, F, P],
-                                     [cs.densify(lam), cs.densify(cond)]), compiled=compiled)
+                                     + "_".join(map(str, dependent)) + "_s", [q, F, P],
+                                     [cs.densify(lam), cs.densify(cond), cs.densify(sigma)]), compiled=compiled)
     f.inputs[2][:] = np.asarray(p, float)
     return f
 
@@ -104,6 +108,7 @@ class ControllerNode(LifecycleNode):
         self.values = declare_schema_parameters(self, CONTROLLER_SCHEMA)   # a bad file: exit 2 here
         from fjr_common.rt_loop import Loop
         self.loop = Loop(self, self.values["loop"])   # serves the lifecycle and parameter services too
+        self._pub = rt_loop.Publishing(self)
         #: Completed with the exit code when the node must stop (a start-up check failed, shutdown).
         self.done = Future()
         self.failure: Exception | None = None
@@ -173,7 +178,7 @@ class ControllerNode(LifecycleNode):
         # λ from the wrench at the measured q, through the surface normal at the contact point
         self._lam_f = lambda_from_wrench_function(robot, ctrl.law.p0, ctrl.partition.dependent)
         self._lam_q, self._lam_F = self._lam_f.inputs[0], self._lam_f.inputs[1]
-        self._lam_out, self._cond_out = self._lam_f.outputs
+        self._lam_out, self._cond_out, self._sigma_out = self._lam_f.outputs
         self._ind = list(ctrl.partition.independent)
         self._finite = np.zeros(3 * n + k + m, dtype=bool)
         # plausibility bounds of X = (q, q̇2, q_m, q̇_m, λ); λ is bounded through max_abs_force
@@ -183,7 +188,9 @@ class ControllerNode(LifecycleNode):
         self._max_force = v["max_abs_force"]
         self._max_step_ns = round(v["max_stamp_step_s"] * 1e9)
         self._stamp_refused_since: float | None = None
+        self._refused_stamps: collections.deque = collections.deque(maxlen=RESTART_STAMPS)
         self._restarts = 0
+        self._lost_since: float | None = None
         self._commands_published = 0
         self._states_published = 0
 
@@ -268,7 +275,7 @@ class ControllerNode(LifecycleNode):
         """Build the index map for this names list; the reason if a configured joint is missing."""
         where: dict[str, int] = {}
         for i, name in enumerate(names):
-            where.setdefault(name, -1 if name in where else i)
+            where[name] = -1 if name in where else i      # -1: named more than once
         idx = []
         for name in list(self.values["joint_names"]) + list(self.values["rotor_joint_names"]):
             i = where.get(name)
@@ -341,11 +348,17 @@ class ControllerNode(LifecycleNode):
                          f"(max_stamp_step_s {self.values['max_stamp_step_s']:g})")
             if stamp is None:
                 self._stamp_refused_since = None
+                self._refused_stamps.clear()
             else:
                 now = time.monotonic()
                 if self._stamp_refused_since is None:
                     self._stamp_refused_since = now
-                if now - self._stamp_refused_since <= self.values["state_timeout_s"]:
+                refused = self._refused_stamps
+                if refused and ns <= refused[-1]:
+                    refused.clear()              # not a coherent new time base (e.g. garbage stamps)
+                refused.append(ns)
+                if (now - self._stamp_refused_since <= self.values["state_timeout_s"]
+                        or len(refused) < RESTART_STAMPS):
                     reason = stamp
                 else:                            # persistently: a new time base — start again from here
                     self._restarts += 1
@@ -391,6 +404,12 @@ class ControllerNode(LifecycleNode):
         F[1] = fy
         self._lam_f.eval()
         sc.lam[:] = self._lam_out
+        sigma = self._sigma_out.item(0)
+        if not sigma <= self.values["max_constraint_residual"]:        # also NaN
+            self._refuse(ns, f"the measured joint angles put the end effector {sigma:.3g} m off the surface "
+                             f"(max_constraint_residual {self.values['max_constraint_residual']:g} m): not a state "
+                             "of the constrained robot")
+            return
         cond = self._cond_out.item(0)
         if not cond >= self.values["min_partition_condition"]:          # also NaN
             self._refuse(ns, f"near-singular partition: |det A1|/‖A‖ = {cond:.3g} < min_partition_condition "
@@ -426,6 +445,7 @@ class ControllerNode(LifecycleNode):
             self._refuse(ns, sc.reason)
             return
         self._publish_command(tau, ns)
+        self._supervise(ns)
         latency = time.perf_counter() - entry
         if sc.dt > 0 and latency > sc.dt:
             self._deadline_misses += 1
@@ -456,10 +476,34 @@ class ControllerNode(LifecycleNode):
         st.compute_time_s = compute
         self._publish_state(ns, SATURATED if saturated else OK)
 
+    def _supervise(self, ns: int) -> None:
+        """Tracking lost — |e_p| or |λ̃| beyond restart_position_error / restart_force_error for
+        restart_after_s, past the start blend — re-starts the law from the next measured state
+        (the start blend), as a new reference does: the law does not come back from errors of
+        that size by itself (a kicked arm, measured under the fuzz: 0.47 rad, 22 N, saturated)."""
+        v = self.values
+        out = self.sc.out
+        t = self.sc.t(ns)
+        lost = (t > v["start.blend_time_s"] + v["restart_after_s"]
+                and (np.abs(out["e_p"]).max() > v["restart_position_error"]
+                     or np.abs(out["lam_tilde"]).max() > v["restart_force_error"]))
+        if not lost:
+            self._lost_since = None
+        elif self._lost_since is None:
+            self._lost_since = t
+        elif t - self._lost_since >= v["restart_after_s"]:
+            self._lost_since = None
+            self._restarts += 1
+            self.get_logger().warning(
+                f"tracking lost for {v['restart_after_s']:g} s (|e_p| {np.abs(out['e_p']).max():.3g} rad, |λ̃| "
+                f"{np.abs(out['lam_tilde']).max():.3g} N): re-starting from the next state (start blend); "
+                f"restart #{self._restarts}")
+            self.sc.reset()
+
     # -- output -----------------------------------------------------------------------------
     def _publish_command(self, tau: np.ndarray, ns: int) -> None:
         self._commands_published += 1
-        self._cmd_pub.publish(encode_float64_multiarray(tau, command_stamp_label(ns)))   # serialized here
+        self._pub.publish(self._cmd_pub, encode_float64_multiarray(tau, command_stamp_label(ns)))   # serialized here
 
     def _publish_state(self, ns: int, status: int) -> None:
         st = self._st
@@ -474,7 +518,7 @@ class ControllerNode(LifecycleNode):
         st.refused_states = self._refused
         st.stale_events = self._stale_events
         st.deadline_misses = self._deadline_misses
-        self._state_pub.publish(st)
+        self._pub.publish(self._state_pub, st)
 
     def safe_command(self) -> np.ndarray:
         """The safe command at the last accepted state (zeros before one), not sent."""
@@ -595,7 +639,8 @@ class ControllerNode(LifecycleNode):
         self._diag_counts = (answered, refused, stale)
         values = {"answered": answered, "refused": refused, "stale_events": stale,
                   "deadline_misses": self._deadline_misses, "restarts": self._restarts,
-                  "answered_last_s": answered - a0, "loop": self.values["loop"]}
+                  "answered_last_s": answered - a0, "loop": self.values["loop"],
+                  "publish_failures": self._pub.failures}
         if self.failure is not None:
             return diag.ERROR, f"stopped: {self.failure}", values
         if not self._active:
@@ -606,6 +651,8 @@ class ControllerNode(LifecycleNode):
             return diag.WARN, "waiting for the first joint state and wrench", values
         if refused > r0:
             return diag.WARN, f"{refused - r0} state(s) refused in the last second", values
+        if rt_loop.realtime_dropped:
+            return diag.WARN, "real-time priority dropped (SIGXCPU: the loop ran 0.5 s without blocking)", values
         return diag.OK, f"answering ({answered - a0} states in the last second)", values
 
     # -- start-up failure and summary -------------------------------------------------------

@@ -304,10 +304,11 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
         procs["controller"] = Proc("controller", params + loop + ["-p", f"stats_path:={stats['controller']}"]
                                    + (["-p", "use_sim_time:=false"] if mode == "realtime" else []), log_dir,
                                    cmd=controller_cmd)
-        procs["recorder"] = Proc("recorder", params + ["-p", "sink:=save", "-p", f"path:={rrd}",
+        rec_prio = ["-p", f"realtime_priority:={max(rt_priority - 5, 1)}"] if rt_priority else []
+        procs["recorder"] = Proc("recorder", params + rec_prio + ["-p", "sink:=save", "-p", f"path:={rrd}",
                                                        "-p", f"bag_path:={bag}",
                                                        "-p", f"stats_path:={stats['recorder']}"],
-                                 log_dir, nice=OBSERVER_NICE)
+                                 log_dir, nice=0 if rt_priority else OBSERVER_NICE)
         # up, and the recorder matched to the controller's topics (the plant waits for its own)
         started = {"controller": ("gc frozen after start-up",),
                    "recorder": ("'/effort_controller/commands': publisher matched",

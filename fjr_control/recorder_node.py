@@ -101,6 +101,10 @@ RECORDER_SCHEMA = Schema("recorder", [
           "SingleThreadedExecutor, one message per callback; the fallback).", choices=("waitset", "executor")),
     Param("batch_period_s", "double", 0.01, "'waitset': wall time between two takes of everything queued.",
           min=0.0, max=1.0, unit="s"),
+    Param("realtime_priority", "int", 0, "SCHED_FIFO priority of every thread after start-up (0 = normal "
+          "scheduling). Its loop always blocks (a wait every batch_period_s), so it may: below the plant's and "
+          "the controller's, it keeps up with them and their discovery instead of starving behind them.",
+          min=0, max=99),
     Param("bag_path", "string", "", "If set: also write every message, as received (CDR), to this ROS 2 bag "
           "file (MCAP, rosbag2's storage format), readable by ros2 bag, Foxglove, PlotJuggler."),
     Param("stats_path", "string", "", "If set: JSON with message counts, receive lag and flush times, "
@@ -463,6 +467,14 @@ def run(args: list[str] | None = None) -> int:
             node = RecorderNode()
         except ParameterError as e:
             return _fail(e)
+        from fjr_common.rt_loop import apply_realtime, freeze_gc
+        try:
+            how = apply_realtime(node.values["realtime_priority"])
+        except OSError as e:
+            return _fail(ParameterError(f"recorder: parameter 'realtime_priority': cannot set it "
+                                        f"({e.strerror or e}); real-time scheduling needs root or CAP_SYS_NICE"))
+        freeze_gc()
+        node.get_logger().info(f"{how}, gc frozen after start-up")
         batch = node.values["batch_period_s"] if node.values["loop"] == "waitset" else 0.05
         while not signals:
             node.spin_once(batch)

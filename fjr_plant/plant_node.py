@@ -35,6 +35,7 @@ from fjr.msg import ConstraintState
 from fjr_common.params import ParameterError
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
 from fjr_common import diagnostics as diag
+from fjr_common import rt_loop
 from fjr_common.cdr import CdrError, JointStateWriter, WrenchStampedWriter, parse_float64_multiarray
 from fjr_common.interfaces import parse_stamp_label
 from fjr_common.rt_loop import Loop
@@ -78,6 +79,7 @@ class PlantNode(LifecycleNode):
         super().__init__("plant", **kwargs)
         self.values = declare_schema_parameters(self, PLANT_SCHEMA)   # a bad file: exit 2 here
         self.loop = Loop(self, self.values["loop"])   # serves the lifecycle and parameter services too
+        self._pub = rt_loop.Publishing(self)
         #: Completed (with exit code 0) when duration_s is reached, or at a lifecycle shutdown.
         self.done = Future()
         self.failure: Exception | None = None
@@ -361,11 +363,11 @@ class PlantNode(LifecycleNode):
         np.maximum(self._max_sigma, np.abs(sigma, out=self._tmp_m), out=self._max_sigma)
         np.maximum(self._max_sigma_dot, np.abs(sigma_dot, out=self._tmp_m), out=self._max_sigma_dot)
         if self._clock_pub is not None:
-            self._clock_pub.publish(self._clock_msg)
+            self._pub.publish(self._clock_pub, self._clock_msg)
         # the wrench first: a controller woken by the joint state finds its wrench already there
-        self._wrench_pub.publish(self._wrench.bytes())
-        self._js_pub.publish(self._js.bytes())
-        self._cs_pub.publish(cs)
+        self._pub.publish(self._wrench_pub, self._wrench.bytes())
+        self._pub.publish(self._js_pub, self._js.bytes())
+        self._pub.publish(self._cs_pub, cs)
         self._published += 1
         if self._stats and self._started:
             done_at = time.monotonic()
@@ -509,7 +511,8 @@ class PlantNode(LifecycleNode):
         self._diag_counts = c
         values = {"states_published": c[0], "refused_commands": c[1], "late_ticks": c[2], "command_timeouts": c[3],
                   "skipped_states": self._skipped, "safe_torque_active": self._safe_active,
-                  "timing_mode": self.values["timing_mode"], "max_abs_sigma": float(self._max_sigma.max())}
+                  "timing_mode": self.values["timing_mode"], "max_abs_sigma": float(self._max_sigma.max()),
+                  "publish_failures": self._pub.failures}
         if not self._active:
             return diag.WARN, "inactive (lifecycle): paused", values
         if not self._started:
@@ -519,6 +522,8 @@ class PlantNode(LifecycleNode):
         problems = [f"{n} {what}" for n, what in ((d[1], "command(s) refused"), (d[2], "late tick(s)")) if n]
         if self._safe_active:
             problems.append("safe torque applied")
+        if rt_loop.realtime_dropped:
+            problems.append("real-time priority dropped (SIGXCPU)")
         if problems:
             return diag.WARN, "in the last second: " + ", ".join(problems), values
         return diag.OK, f"running ({d[0]} states in the last second)", values

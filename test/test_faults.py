@@ -30,6 +30,7 @@ written: the 1 kHz realtime loop then skips many periods and may diverge; the te
 from __future__ import annotations
 
 import math
+import os
 import signal
 import time
 
@@ -72,13 +73,19 @@ def ros_args(*, params=TUNED, **overrides) -> list[str]:
     return args
 
 
+# The realtime loop with SCHED_FIFO where the tests may set it (root, as in CI): the test
+# process itself subscribes to the 1 kHz topics through rclpy's executor (~0.65 ms of CPU a
+# state pair) and would otherwise starve plant and controller on 2 cores — the README's advice.
+RT_PRIORITY = 10 if os.geteuid() == 0 else 0
+
+
 def plant_args(**overrides) -> list[str]:
-    return ros_args(timing_mode="realtime", **overrides)
+    return ros_args(timing_mode="realtime", realtime_priority=RT_PRIORITY, **overrides)
 
 
 def controller_args(**overrides) -> list[str]:
     """The controller against a realtime plant: stamps are wall-clock sim time, no /clock."""
-    return ros_args(**{"use_sim_time": "false", **overrides})
+    return ros_args(**{"use_sim_time": "false", "realtime_priority": RT_PRIORITY, **overrides})
 
 
 def stamp_ns(msg) -> int:
@@ -161,7 +168,8 @@ def start_recorded_loop(start, probe, d, *, plant=None, controller=None, name="c
     mon = probe.subscribe(ConstraintState, "constraint_state", depth=1)
     ctrl = start("controller", controller_args(**(controller or {})), name)
     rec = start("recorder", ros_args(sink="save", path=d / "run.rrd", bag_path=d / "run.mcap",
-                                     stats_path=d / "recorder.json"), "recorder")
+                                     stats_path=d / "recorder.json",
+                                     realtime_priority=max(RT_PRIORITY - 5, 0)), "recorder")
     node = probe.node
     assert probe.spin_until(lambda: node.count_publishers("/effort_controller/commands") >= 1
                             and node.count_subscribers("/effort_controller/commands") >= 1
@@ -376,11 +384,6 @@ def test_controller_restarted_starts_from_the_measured_state_bag_complete(restar
           f"{np.round(bag.tau[b_cmd[0]], 2).tolist()} N·m vs the brake {np.round(bag.applied[i0], 2).tolist()}")
 
 
-@pytest.mark.xfail(strict=False, reason="load dependent (measured): the restarted controller B diverged "
-                   "(±200 N·m saturated, |e_p| → 2.4 rad, |λ̃| → 10³ N) in 2 of 4 runs on this loaded machine "
-                   "while A had converged in the same runs; in a 3rd A itself diverged before the kill (140 "
-                   "plant command timeouts in 2 s); fjr-sim from B's measured start state converges "
-                   "(delay 0, 1, 2 periods): not a strict xfail, the outcome is not repeatable")
 def test_controller_restarted_converges_again(restart_run):
     """Row 2, convergence: B's errors after its blend (+ 1 s, and ≥ 1 s after its commands are in
     force) are bounded by 3 × A's own after its blend. A's converged errors (3 runs) ≤ 1.9e-3 rad
@@ -677,10 +680,6 @@ def test_use_sim_time_true_against_realtime_plant_still_answers(sim_time_run):
           f"every ~/state and command stamped with a plant state's stamp; {len(warns)} WARN lines")
 
 
-@pytest.mark.xfail(strict=False, reason="load dependent (measured): at load average 7–9 on the 2 cores (other "
-                   "processes) the loop diverged (|e_p| 1.5–2.5 rad, ±200 N·m) in 3 of 3 runs, and equally with "
-                   "use_sim_time:=false in the same conditions (1 run): the plant skipped 50–70 % of its periods "
-                   "and braked 130–170 times in 3 s; not a strict xfail, the outcome follows the machine's load")
 def test_use_sim_time_true_against_realtime_plant_converges(sim_time_run):
     """Row 4c, convergence: after the blend + 0.5 s, |e_p| < 1e-2 rad and |λ̃| < 5e-2 N: row 2's
     yardstick (A after its blend ≤ 1.9e-3 rad / 9.5e-3 N, 3 runs) × 5."""
