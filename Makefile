@@ -8,7 +8,7 @@
 #   make demo       build, then the closed loop over ROS 2 (plant, controller, recorder) into out/;
 #                   MODE=realtime make demo for the realtime plant (default: the file's lockstep)
 #   make bench      benchmarks into bench/results/ (figures, not tests)
-#   make study      the study of the parameters the paper leaves open
+#   make study-tasks  every controller on every task of the family (bench/study_tasks.py)
 #   make clean      remove build/ install/ log/
 #   make distclean  clean, and remove .venv
 
@@ -87,6 +87,13 @@ test: build
 	@echo "==> test: pytest test/"
 	@source tools/env.sh && pytest $(PYTEST_OPTS) test/
 
+# Malformed traffic (issue #10 §2): the long fuzz of both nodes on a live loop, 10⁵ generated
+# messages per node (the suite runs the short one, 10⁴). FJR_FUZZ_SEED=<n> for another seed.
+# -s: the counts (sent, refused, dropped per node) and the recovery time are printed.
+.PHONY: fuzz
+fuzz: build
+	@source tools/env.sh && FJR_FUZZ_LONG=1 pytest $(PYTEST_OPTS) -s -rsx test/test_fuzz.py
+
 # The demo: fjr_control/demo.py starts the installed nodes, records every sample and prints
 # the summary table (out/summary.json, out/<run>.npz, out/<run>.rrd, out/figures/).
 DEMO_CONFIG ?= config/tuned.yaml
@@ -105,7 +112,7 @@ distclean: clean
 # Benchmarks: figures, not tests (bench/README.md). Each prints a table and writes
 # bench/results/<name>.json, where the README's figures come from.
 BENCH_RECORDER_SECONDS ?= 60
-.PHONY: bench study bench-realtime
+.PHONY: bench study-tasks bench-realtime
 # The realtime loop over ROS 2 (issue #7): 5 runs × 60 s at 1 kHz, with and without SCHED_FIFO, the
 # lockstep reference and an echo baseline; ~17 min. Writes bench/results/realtime.json.
 RT_RUNS ?= 5
@@ -113,13 +120,23 @@ RT_SECONDS ?= 60
 bench-realtime: build
 	@source tools/env.sh && python bench/bench_realtime.py --runs $(RT_RUNS) --seconds $(RT_SECONDS)
 
+# 10 minutes realtime at 1 kHz, plant + controller + recorder (issue #10 §4; not in CI):
+# memory slope, constraint drift, late ticks, messages published vs recorded. bench/results/soak.json.
+SOAK_SECONDS ?= 600
+.PHONY: soak
+soak: build
+	@source tools/env.sh && python bench/bench_realtime.py --soak --seconds $(SOAK_SECONDS)
+
 bench: build
 	@echo "==> bench: plant, controller, delay tolerance, recorder ($(BENCH_RECORDER_SECONDS) s)"
 	@source tools/env.sh && python bench/bench_plant.py && python bench/bench_controller.py \
-	  && python bench/bench_delay.py && python bench/bench_robustness.py && python bench/bench_recorder.py --seconds $(BENCH_RECORDER_SECONDS)
+	  && python bench/bench_delay.py && python bench/bench_recorder.py --seconds $(BENCH_RECORDER_SECONDS) \
+	  && python bench/bench_scaling.py
 
-# The study of the open parameters (control_law.md §6): ~1 min (paper law), ~6 min (tuned).
-study: build
-	@source tools/env.sh && python bench/study.py --config config/paper_sane_start.yaml \
-	  && python bench/study.py --config config/tuned.yaml --base nominal_acceleration=reference --fine \
-	     --out bench/results/study_reference.json
+# Every controller (the paper's law, its robust terms off, ours, rigid computed torque, PD/PI)
+# on every task of bench/tasks.py: bench/results/tasks.json and a table (~2–5 min on 2 cores).
+# STUDY_ARGS="--tune --select 8" first runs the fair tuning (the same budget per controller; ~20 min,
+# bench/results/tuning.json).
+STUDY_ARGS ?=
+study-tasks: build
+	@source tools/env.sh && nice -n 19 python bench/study_tasks.py $(STUDY_ARGS)

@@ -1,6 +1,6 @@
-# fjr — the paper's scenario with our named improvements over the printed law
-# (measured against config/paper.yaml in README "Tracking"; study: bench/study.py).
-# Plant: the paper's §4 robot (as config/paper.yaml).
+# fjr — the paper's scenario with our named improvements over the printed law, the defaults
+# chosen on the task family (issue #9: bench/tasks.py, bench/study_tasks.py --tune,
+# bench/results/tuning.json and tasks.json). Plant: the paper's §4 robot (as config/paper.yaml).
 /**/plant:
   ros__parameters:
     timing_mode: lockstep                # bit-for-bit repeatable closed loop
@@ -13,18 +13,26 @@
     use_sim_time: true
     link_mass_estimates: [1.2, 1.2]      # paper: estimates 1.2 against true 1.0
     # --- named departures from the printed law (each an option, paper value in brackets)
-    nominal_acceleration: reference      # [model] f0 uses q̈2d + Λ ė_p instead of M_⁻¹(…) with φ0 (step2.py)
-    # --- open parameters, chosen by bench/study.py --base nominal_acceleration=reference --fine
-    #     (bench/results/study_reference.json) and a last probe of ρ_max
-    v_rho: 2.0                           # initial slope of the smoothly capped ρ (step1.py), within 1 % of ρ_max by 5 s; 20
-                                         #   (the nominal-only optimum) diverged with estimates 0.8; 1–3 keep every robustness case
-    rho_max: 4.3                         # [uncapped] below the chatter cliff at ρ·Δφ̄ ≈ 1.4–1.5 (ρ_max 4.6: 1.01e-3 rad but
-                                         #   1 % from the cliff; 5.0: TV 110 N·m/s; Δφ̄ 0.45 at ρ 4.3 diverges)
-    dphi_bar: [0.3, 0.3]                 # covers |Δφ| = 0.2 kg
-    dN_bar: [0.3, 0.3]                   # larger bounds make the 1 kHz torque chatter
-    dw_bar: [1.0, 1.0]
-    Lambda_lambda: [1.0]                 # smaller force-filter gain: less λ̇ in ΔN, λ̃ 2.8e-3 N
-    alpha: [1.0]
+    nominal_acceleration: reference      # [model] f0 uses q̈2d + Λ ė_p instead of M_⁻¹(…) with φ0 (step2.py); kept by the family tuning
+    force_filter_orientation: auto       # [as_given] the sign of Λ_λ that presses into the surface, so the default holds on both elbow branches and every wall of the family
+    angle_observer_hz: 0.05              # [0] the law gets q̂, q̂_m integrated from the measured velocities, corrected at 0.05 Hz
+                                         #   (controller.py): with 1e-4 rad angle noise the torque TV was ≈ 1e4 N·m/s without it
+    force_measurement_filter_hz: 8.0     # [0] λ through three lags at 8 Hz, exact in N0, w0 (step1.py); 0.05 N + 1e-4 rad noise:
+                                         #   TV 85 N·m/s (1.2e4 with both options off); 5 Hz: TV 21 but 4 tasks of the family lost
+    delta_weighted: true                 # [false] δ's tanh of E^T J_m0 K⁻¹ z̃2 (step3.py)
+    # --- open parameters and the options above: the family study (bench/study_tasks.py --tune --select 8,
+    #     bench/results/tuning.json; the same budget as every controller): bounded on 41 of 42 tasks (no
+    #     controller holds 0.4 rad at 1.5 Hz); the previous paper-task choice (ρ_max 4.3, ΔN̄ 0.3,
+    #     Λ_λ = α = 1) lost references at 1–1.5 Hz, 0.4 rad at 0.5 Hz and the wall at 1.6 m (torque limit held).
+    #     Paper task: max |e_p| 3.7e-3 rad (previously 1.07e-3), max |λ̃| 3.0e-2 N (2.8e-3)
+    Lambda_lambda: [1.42]
+    alpha: [1.31]
+    dphi_bar: [0.123, 0.123]             # below |Δφ| = 0.2 kg: ρ_max·Δφ̄ = 1.33; 0.16 with ρ_max 8 is 1.9× more accurate on the paper
+                                         #   task but lost λd = 20 + 8 sin 4πt and the fast combination; 0.3 diverged on 38 tasks
+    dN_bar: [0.147, 0.147]
+    dw_bar: [11.5, 11.5]
+    rho_max: 10.8                        # [uncapped]
+    v_rho: 3.66
     # --- sane start (ours): reference and backstepping errors blended from the measured state
     start:
       blend_time_s: 1.0

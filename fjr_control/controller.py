@@ -7,10 +7,17 @@ advance over the stamp difference, the previous-torque context of the rate limit
 same-stamp replay, the non-finite check and the safe command. The controller node and
 ``fjr-sim --mode sampled`` both call it, so a lockstep ROS run reproduces the offline
 loop by construction. ROS-free; stamps are integer nanoseconds.
+
+``build_controller`` dispatches on ``kind`` (issue #9): the smooth sliding-mode law, or a
+baseline of ``baselines.py`` with the same signature and outputs; with
+``force_measurement_filter_hz`` > 0 the law's X carries the force filter's states ζ
+(step1.py), which :class:`SampledController` advances exactly; with ``angle_observer_hz``
+> 0 it feeds the law observed angles (:meth:`SampledController._observe`).
 """
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +26,7 @@ from fjr_common.params import ParameterError
 from fjr_plant.constraint import Partition, make_constraint
 from fjr_plant.model import FlexibleJointRobot
 
+from .baselines import build_baseline_function
 from .law import SmoothSlidingModeLaw
 from .layout import LawLayout
 
@@ -104,12 +112,22 @@ def law_parameters(v: dict, part: Partition) -> dict:
         lamd_omega=v["reference.lambda_d.omega"], lamd_phase=v["reference.lambda_d.phase"],
         blend_T=v["start.blend_time_s"], delta_weighted=1.0 if v["delta_weighted"] else 0.0,
         nominal_reference=1.0 if v["nominal_acceleration"] == "reference" else 0.0,
+        rigid_kp=v["rigid_kp"], rigid_kd=v["rigid_kd"], rigid_force_kp=v["rigid_force_kp"],
+        rigid_force_ki=v["rigid_force_ki"],
+        rigid_deflection_damping=P("rigid_deflection_damping"), pdpi_kp=v["pdpi_kp"], pdpi_kd=v["pdpi_kd"],
+        pdpi_force_kp=v["pdpi_force_kp"], pdpi_force_ki=v["pdpi_force_ki"], pdpi_rotor_kp=P("pdpi_rotor_kp"),
+        pdpi_rotor_kd=P("pdpi_rotor_kd"),
+        force_filter_omega=[2 * np.pi * v["force_measurement_filter_hz"]] * part.m,
     )
 
 
 def nominal_parameters(v: dict, robot: FlexibleJointRobot) -> np.ndarray:
+    """The controller's model parameters p0 (model.ParamLayout): the estimates, and the
+    constraint's parameters as its kind packs them (``params_from_values``, as
+    fjr_plant.plant_config.model_parameters: line (θ, d), circle (c_x, c_y, r, ±1))."""
+    c = robot.constraint.params_from_values(v)
     return robot.layout.pack(v["link_lengths"], v["gravity"], v["link_mass_estimates"], v["joint_stiffness"],
-                             v["rotor_inertia"], [v["constraint.normal_angle"], v["constraint.offset"]])
+                             v["rotor_inertia"], c)
 
 
 def build_controller(v: dict, *, compiled: bool | None = None) -> Controller:
@@ -118,19 +136,41 @@ def build_controller(v: dict, *, compiled: bool | None = None) -> Controller:
     part = Partition(n, v["constraint.dependent_joints"])
     layout = LawLayout(n, robot.m)
     base = law_parameters(v, part)
+    kind = v["kind"]
+    function = None
+    if kind != "smooth_sliding_mode":           # a baseline (baselines.py): same signature and outputs
+        function = build_baseline_function(robot, part, kind)
+        base["alpha"] = np.zeros(robot.m)         # the e_λ slot integrates λ̃ exactly (advance_filter)
+        base["Lambda_lambda"] = np.ones(robot.m)
     theta0 = layout.pack(**base)
-    law = SmoothSlidingModeLaw(robot, part, theta0, nominal_parameters(v, robot), compiled=compiled)
+    force_filter = function is None and v["force_measurement_filter_hz"] > 0   # X gains ζ (step1.py)
+    law = SmoothSlidingModeLaw(robot, part, theta0, nominal_parameters(v, robot), compiled=compiled,
+                               function=function, force_filter=force_filter)
     return Controller(v, robot, part, law, layout, base, np.asarray(v["torque_limit"], float),
                       np.asarray(v["torque_rate_limit"], float))
+
+
+def _link_velocity_function(ctrl: Controller):
+    """Compiled q̇ = J(q) q̇2 in ordinary order (the angle observer of SampledController)."""
+    import casadi as cs  # local: only at start-up
+    from fjr_plant.codegen import compile_function
+    from .reduced import PaperFrame, Variables
+    X = Variables(ctrl.robot.n, ctrl.robot.m)
+    p0 = cs.SX.sym("p0", ctrl.robot.layout.size)
+    F = PaperFrame(ctrl.robot, ctrl.partition, X, p0)
+    return compile_function(cs.Function("fjr_link_velocity", [X.q, X.q2dot, p0], [cs.densify(F.qdot)]))
 
 
 def check_force_orientation(ctrl: Controller, q: np.ndarray) -> float:
     """Return A1 Λ_λ at q; with 'auto', flip Λ_λ so that it is negative (step1.py).
 
     Raises ParameterError naming 'Lambda_lambda' when 'as_given' and A1 Λ_λ > 0.
+    A baseline kind (baselines.py) has no force filter: nothing is checked or flipped.
     """
     import casadi as cs  # local: only at start-up
     r, part = ctrl.robot, ctrl.partition
+    if ctrl.values.get("kind", "smooth_sliding_mode") != "smooth_sliding_mode":
+        return 0.0
     A = np.array(cs.evalf(r.A(cs.DM(q), cs.DM(ctrl.law.p0)))).reshape(r.m, r.n)
     A1 = A[:, part.dependent]
     LL = np.asarray(ctrl.theta_base["Lambda_lambda"], float)
@@ -158,7 +198,14 @@ class SampledController:
         first state:  check_force_orientation, Controller.start(X0), t0 = its stamp
         same stamp:   the same answer again (same e_λ, τ_prev and dt: a re-offered state)
         later stamp:  e_λ ← advance_filter(e_λ, λ̃_prev, dt),  dt = stamp difference
-        then          τ_raw = law(X, t − t0);  τ = limit(τ_raw, τ_prev, dt)
+                      (ζ ← advance_zeta(ζ, λ_prev, dt) with the force measurement filter)
+        then          τ_raw = law(X, t − t0);  τ = limit(τ_raw, τ_prev, min dt so far)
+
+    With the angle observer on, ``q`` and ``qm`` are replaced by the estimates q̂, q̂_m
+    inside :meth:`answer` (the views then hold the estimates).
+
+    The rate limit's interval is the shortest stamp difference seen (the control period):
+    after a gap the command may move as far as in one period, not rate × gap.
 
     ``τ_prev`` is the last command handed out — an answer or a safe command — so the
     rate limit also smooths the way back from a safe command. A non-finite τ is not
@@ -171,10 +218,11 @@ class SampledController:
         n, m = ctrl.robot.n, ctrl.robot.m
         k = n - m
         self.n, self.m, self.k = n, m, k
-        X = self.X = np.zeros(3 * n + k + 2 * m)
+        X = self.X = np.zeros(3 * n + k + 2 * m + ctrl.law.n_zeta)
         self.q, self.q2dot = X[:n], X[n:n + k]
         self.qm, self.qmd = X[n + k:2 * n + k], X[2 * n + k:3 * n + k]
-        self.lam, self.e_lam_in = X[3 * n + k:3 * n + k + m], X[3 * n + k + m:]
+        self.lam, self.e_lam_in = X[3 * n + k:3 * n + k + m], X[3 * n + k + m:3 * n + k + 2 * m]
+        self.zeta_in = X[3 * n + k + 2 * m:]      # force measurement filter (empty when off; step1.py)
         self.X_measured = X[:3 * n + k + m]
         self._X_valid = np.zeros_like(X)          # X of the last answered state (safe command)
         self.tau = np.zeros(n)                    # the last answer (after limits)
@@ -182,7 +230,48 @@ class SampledController:
         self._tau_safe = np.zeros(n)
         self.out: dict = ctrl.law.out             # the law's outputs at the last answer
         self.reason = ""
+        # the angle observer (option angle_observer_hz > 0): see _observe
+        self._obs_L = 2 * np.pi * float(ctrl.values.get("angle_observer_hz", 0.0))
+        if self._obs_L > 0:
+            self._qdot_f = _link_velocity_function(ctrl)
+        self._q_hat = np.zeros(n)
+        self._qm_hat = np.zeros(n)
+        self._qdot_prev = np.zeros(n)
+        self._qmd_prev = np.zeros(n)
+        self._qdot_now = np.zeros(n)
         self.reset()
+
+    def _observe(self, first: bool, dt: float) -> None:
+        """Replace the measured q, q_m in X by the angle observer's estimates (option
+        ``angle_observer_hz`` = f_o > 0; off: nothing happens).
+
+        A complementary filter per angle: the estimate integrates the measured velocity
+        (q̇ = J(q̂) q̇2 for the links, q̇_m for the rotors) by the trapezoid over the stamp
+        difference, then moves toward the measured angle by 1 − e^{−L dt}, L = 2π f_o:
+        ŷ ← ŷ + dt (ẏ_prev + ẏ)/2,  ŷ ← ŷ + (1 − e^{−L dt}) (y − ŷ). The law's nominal field
+        f0 already says q̇ = J q̇2 and q̇_m (step2.py), which is the estimate's own motion; the
+        correction L (y − ŷ) is what f0 leaves out (small: L times the angle noise). White
+        angle noise reaches τ attenuated by ≈ √(L dt / 2) instead of through the law's
+        high position gains (ψ Λ β1 β2 ≈ 7·10⁴ N·m/rad in the paper's gains)."""
+        f = self._qdot_f
+        f.inputs[0][:] = self._q_hat if not first else self.q
+        f.inputs[1][:] = self.q2dot
+        f.inputs[2][:] = self.ctrl.law.p0
+        self._qdot_now[:] = f.eval()[0]
+        if first:
+            self._q_hat[:] = self.q
+            self._qm_hat[:] = self.qm
+        elif dt > 0:
+            g = -np.expm1(-self._obs_L * dt)
+            self._q_hat += 0.5 * dt * (self._qdot_prev + self._qdot_now)
+            self._qm_hat += 0.5 * dt * (self._qmd_prev + self.qmd)
+            self._q_hat += g * (self.q - self._q_hat)
+            self._qm_hat += g * (self.qm - self._qm_hat)
+        if dt > 0 or first:
+            self._qdot_prev[:] = self._qdot_now
+            self._qmd_prev[:] = self.qmd
+        self.q[:] = self._q_hat
+        self.qm[:] = self._qm_hat
 
     def reset(self) -> None:
         """Forget the run: the next state starts it again (start blend, t0, filter)."""
@@ -191,10 +280,13 @@ class SampledController:
         self.last_ns: int | None = None
         self.e_lam = np.zeros(self.m)
         self._lam_tilde = np.zeros(self.m)
+        self.zeta = np.zeros(self.ctrl.law.n_zeta)
+        self._lam_prev = np.zeros(self.m)
         self._have_prev = False
         self._ctx_tau_prev: np.ndarray | None = None
         self._ctx_dt = 0.0
         self.dt = 0.0                             # stamp difference to the previous answered state (0 at a replay)
+        self._recent_dt: collections.deque = collections.deque(maxlen=9)   # recent stamp differences
 
     def t(self, ns: int) -> float:
         """Controller time of a stamp: seconds since the first answered state."""
@@ -207,9 +299,20 @@ class SampledController:
         unstable there (check_force_orientation with 'as_given').
         """
         ctrl, law = self.ctrl, self.ctrl.law
+        if self._obs_L > 0:
+            if not self.started:
+                self._observe(True, 0.0)
+            elif ns != self.last_ns:
+                self._observe(False, (ns - self.last_ns) / 1e9)
+            else:                                 # a replay: the same estimates
+                self.q[:] = self._q_hat
+                self.qm[:] = self._qm_hat
         if not self.started:
             check_force_orientation(ctrl, self.q.copy())
             self.e_lam_in[:] = 0.0
+            if self.zeta.size:                    # the force measurement filter starts at rest at λ(0)
+                self.zeta[:] = np.tile(self.lam, self.zeta.size // self.m)
+                self.zeta_in[:] = self.zeta
             ctrl.start(self.X.copy(), 0.0)
             self.started = True
             self.t0_ns = ns
@@ -221,16 +324,26 @@ class SampledController:
         else:
             dt = (ns - self.last_ns) / 1e9
             self.e_lam[:] = law.advance_filter(self.e_lam, self._lam_tilde, dt)
+            if self.zeta.size:                    # λ of the previous state held over dt
+                self.zeta[:] = law.advance_zeta(self.zeta, self._lam_prev, dt)
             self._ctx_tau_prev = self.tau_prev.copy() if self._have_prev else None
-            self._ctx_dt = self.dt = dt
+            self.dt = dt
+            # the rate limit bounds the step between two commands: over a gap (a stalled plant, a
+            # lost state) it allows what one control period allows, not rate × gap (ours); the
+            # period is the median of the recent stamp differences (one odd difference moves nothing)
+            recent = self._recent_dt
+            recent.append(dt)
+            self._ctx_dt = min(dt, sorted(recent)[len(recent) // 2])
         self.last_ns = ns
         self.e_lam_in[:] = self.e_lam
+        self.zeta_in[:] = self.zeta
         out = law.compute_X(self.X, (ns - self.t0_ns) / 1e9)
         tau = ctrl.limit(out["tau"], self._ctx_tau_prev, self._ctx_dt, self.tau)
         if not np.isfinite(tau).all():
             self.reason = f"law output non-finite: τ_raw = {out['tau'].tolist()}"
             return None
         self._lam_tilde[:] = out["lam_tilde"]
+        self._lam_prev[:] = self.lam
         self._X_valid[:] = self.X
         self.tau_prev[:] = tau
         self._have_prev = True
@@ -241,8 +354,9 @@ class SampledController:
         return not np.array_equal(self.tau, self.out["tau"])
 
     def safe(self) -> np.ndarray:
-        """The safe command at the last answered state (zeros before one), handed out as a
-        command (the next answer's rate limit starts from it). Always finite."""
+        """The safe command at the last answered state (zeros before one), saturated at
+        torque_limit, handed out as a command (the next answer's rate limit starts from it).
+        Always finite."""
         tau = self._tau_safe
         tau[:] = 0.0
         if self.started:
@@ -250,7 +364,7 @@ class SampledController:
             X = self._X_valid
             s = self.ctrl.safe_command(X[:n], X[n + k:2 * n + k], X[2 * n + k:3 * n + k])
             if np.isfinite(s).all():
-                tau[:] = s
+                np.clip(s, -self.ctrl.torque_limit, self.ctrl.torque_limit, out=tau)   # within the limit too
         self.tau_prev[:] = tau
         self._have_prev = True
         return tau

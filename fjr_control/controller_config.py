@@ -38,6 +38,12 @@ def _check(v: dict) -> None:
                  "reference.q2d.phase"):
         if len(v[name]) != k:
             raise ParameterError(f"parameter '{name}': needs {k} entries (one per independent joint)")
+    for name in ("rigid_kp", "rigid_kd", "pdpi_kp", "pdpi_kd"):
+        if len(v[name]) != k:
+            raise ParameterError(f"parameter '{name}': needs {k} entries (one per independent joint)")
+    for name in ("rigid_force_kp", "rigid_force_ki", "pdpi_force_kp", "pdpi_force_ki"):
+        if len(v[name]) != m:
+            raise ParameterError(f"parameter '{name}': needs {m} entries (one per constraint row)")
     for name in ("Lambda_lambda", "alpha", "reference.lambda_d.offset", "reference.lambda_d.amplitude",
                  "reference.lambda_d.omega", "reference.lambda_d.phase"):
         if len(v[name]) != m:
@@ -78,7 +84,7 @@ CONTROLLER_SCHEMA = Schema("controller", [
     _vec("beta2", [5.0, 5.0], "β2, step 3 (paper 5 I).", "", 0.0, 1e6),
     Param("Lambda", "double[]", [20.0], "Λ per independent joint (paper 20).", min=0.0, max=1e6),
     Param("Lambda_lambda", "double[]", [2.0], "Λ_λ per constraint row (paper: open; study: 2 — larger "
-          "makes the 1 kHz loop ring, see bench/results/study.json).", min=-1e6, max=1e6),
+          "makes the 1 kHz loop ring; the family's choices: config/*.yaml, bench/results/tuning.json).", min=-1e6, max=1e6),
     Param("alpha", "double[]", [2.0], "α, force filter pole, per row (paper: open; study: 2).", min=0.0, max=1e6,
           unit="1/s"),
     Param("force_filter_orientation", "string", "as_given",
@@ -100,8 +106,45 @@ CONTROLLER_SCHEMA = Schema("controller", [
     Param("nominal_acceleration", "string", "model",
           "q̈2 in the nominal vector field f0 of N0, w0: 'model' = reduced dynamics (6) with φ0 (paper); "
           "'reference' = q̈2d + Λ ė_p (ours; step2.py).", choices=("model", "reference")),
+    Param("force_measurement_filter_hz", "double", 0.0, "Force measurement filter (ours; step1.py): the law "
+          "uses λ through three first-order lags at this cutoff, their dynamics exact in N0 and w0 (X gains "
+          "3 states per row); 0 = off, the measured λ as the paper. For force-sensor noise.", min=0.0, max=1e4,
+          unit="Hz"),
+    Param("angle_observer_hz", "double", 0.0, "Angle observer (ours; SampledController._observe): the law gets "
+          "q̂, q̂_m that integrate the measured velocities and follow the measured angles at this bandwidth; "
+          "0 = off, the measured angles as the paper. For encoder noise; sampled loop only (the continuous "
+          "mode has exact measurements).", min=0.0, max=1e4, unit="Hz"),
     Param("delta_weighted", "bool", False, "δ's tanh argument: false = E^T z̃2 (paper), true = "
           "E^T J_m0 K⁻¹ z̃2 (control_law.md §4)."),
+    # controller kind and the baselines' gains (fjr_control/baselines.py; issue #9)
+    Param("kind", "string", "smooth_sliding_mode",
+          "Controller: 'smooth_sliding_mode' = the paper's three-step law (law.py; its robust terms off is "
+          "parameter values: dphi_bar = eta1 = dN_bar = eta2 = dw_bar = eta3 = eta4 = 0); "
+          "'rigid_computed_torque' = computed torque on the reduced rigid model with J_m0 added, applied "
+          "through the rotors as if the joints were stiff (rigid_* gains); 'pd_pi' = cascaded PD position / "
+          "PI force with a spring-torque loop and rotor-side damping (pdpi_* gains). The baselines keep "
+          "∫λ̃ in the force filter's slot (α = 0, Λ_λ = 1 for them; alpha and Lambda_lambda are unused).",
+          choices=("smooth_sliding_mode", "rigid_computed_torque", "pd_pi")),
+    Param("rigid_kp", "double[]", [3.1], "rigid_computed_torque: q̈2 = q̈2d + kd ė_p + kp e_p, kp per "
+          "independent joint.", min=0.0, max=1e6, unit="1/s²"),
+    Param("rigid_kd", "double[]", [3.29], "rigid_computed_torque: kd per independent joint.", min=0.0, max=1e6,
+          unit="1/s"),
+    Param("rigid_force_kp", "double[]", [0.273], "rigid_computed_torque: λ_c = λd + kp λ̃ + ki ∫λ̃, kp per "
+          "constraint row.", min=0.0, max=1e6),
+    Param("rigid_force_ki", "double[]", [0.214], "rigid_computed_torque: ki per constraint row.", min=0.0,
+          max=1e6, unit="1/s"),
+    _vec("rigid_deflection_damping", [5.5, 5.5], "rigid_computed_torque: −d (q̇_m − q̇), zero on stiff joints "
+         "(0 = the pure rigid law).", "N·m·s/rad", 0.0, 1e6),
+    Param("pdpi_kp", "double[]", [83.5], "pd_pi: J^T τ_link ∋ kp e_p + kd ė_p, kp per independent joint.",
+          min=0.0, max=1e6, unit="N·m/rad"),
+    Param("pdpi_kd", "double[]", [6.57], "pd_pi: kd per independent joint.", min=0.0, max=1e6,
+          unit="N·m·s/rad"),
+    Param("pdpi_force_kp", "double[]", [0.0863], "pd_pi: λ_c = λd + kp λ̃ + ki ∫λ̃, kp per constraint row.",
+          min=0.0, max=1e6),
+    Param("pdpi_force_ki", "double[]", [1.61], "pd_pi: ki per constraint row.", min=0.0, max=1e6, unit="1/s"),
+    _vec("pdpi_rotor_kp", [244.0, 244.0], "pd_pi: inner loop kr (θ_d − q_m), θ_d = q + K⁻¹ τ_link.", "N·m/rad",
+         0.0, 1e6),
+    _vec("pdpi_rotor_kd", [4.86, 4.86], "pd_pi: rotor-side damping −dr q̇_m.", "N·m·s/rad", 0.0, 1e6),
     # references
     Param("reference.q2d.offset", "double[]", [math.pi / 4], "q2d = offset + amplitude sin(omega t + phase).",
           min=-10.0, max=10.0, unit="rad"),
@@ -134,6 +177,18 @@ CONTROLLER_SCHEMA = Schema("controller", [
           min=0.0, unit="rad/s"),
     Param("max_abs_force", "double", 1e4, "Plausibility: a wrench with |F_x| or |F_y| above this: the state "
           "it would answer is refused.", min=0.0, unit="N"),
+    Param("restart_position_error", "double", 0.1, "Supervision: |e_p| above this (or |λ̃| above "
+          "restart_force_error) for restart_after_s, after the start blend, re-starts the law from the measured "
+          "state through the start blend (the law does not recover from such errors by itself). The family's "
+          "defaults track to < 4e-3 rad.", min=0.0, unit="rad"),
+    Param("restart_force_error", "double", 5.0, "Supervision: |λ̃| above this for restart_after_s: re-start.",
+          min=0.0, unit="N"),
+    Param("restart_after_s", "double", 0.2, "Supervision: how long tracking must be lost before a re-start.",
+          min=1e-3, max=60.0, unit="s"),
+    Param("max_constraint_residual", "double", 0.01, "Plausibility: a state whose joint angles put the end "
+          "effector more than this off the surface (|σ(q)|, the constraint known exactly: Assumption 2) is "
+          "refused. The simulated plant holds it to 1e-15; a real arm on a real surface within its calibration.",
+          min=0.0, unit="m"),
     Param("min_partition_condition", "double", 0.05, "A state where |det A1|/‖A‖^m (A1: the dependent "
           "columns of the constraint Jacobian A) is below this is refused with the safe command before the "
           "law divides by A1: near the configuration where the dependent joint cannot move the end effector "
@@ -155,7 +210,8 @@ LIVE_PARAMETERS = frozenset(
     {"psi", "beta1", "beta2", "Lambda", "eta1", "eta2", "eta3", "eta4", "dphi_bar", "dN_bar", "dw_bar",
      "u", "v_rho", "rho_max", "link_mass_estimates", "torque_limit", "torque_rate_limit",
      "state_timeout_s", "wrench_max_age_s", "max_abs_joint_position", "max_abs_joint_velocity",
-     "max_abs_force", "max_stamp_step_s", "min_partition_condition"}
+     "max_abs_force", "max_stamp_step_s", "min_partition_condition", "max_constraint_residual",
+     "restart_position_error", "restart_force_error", "restart_after_s"}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith("reference.")}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith(("rigid_", "pdpi_"))})
 CONTROLLER_SCHEMA = CONTROLLER_SCHEMA.with_live(LIVE_PARAMETERS)

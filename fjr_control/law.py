@@ -16,7 +16,9 @@ seconds for n = 2–4, and generates plain C whose cost per call is a few µs;
 sympy's expanded trees of the second Lie derivative grow much larger and its code
 generation is slower to build.
 
-The force filter ``ė_λ = −α e_λ + Λ_λ λ̃`` is the law's only internal state.
+The force filter ``ė_λ = −α e_λ + Λ_λ λ̃`` is the law's internal state, and, with the
+option ``force_measurement_filter_hz`` > 0, the force measurement filter ζ (step1.py),
+appended to X and advanced exactly by :meth:`SmoothSlidingModeLaw.advance_zeta`.
 Between samples, :meth:`SmoothSlidingModeLaw.advance_filter` advances it exactly for
 a λ̃ held over the interval (zero-order hold of the measured force):
 ``e_λ(t+h) = e^{−αh} e_λ(t) + (1 − e^{−αh})/α · Λ_λ λ̃``.
@@ -43,10 +45,12 @@ OUTPUT_NAMES = ("tau", "e_lam_dot", "q2d", "q2d_dot", "lamd", "e_p", "e_p_dot", 
                 "z1_tilde", "z2_tilde", "rho", "V3", "z1d", "N0", "z2d", "w0", "phi1", "delta")
 
 
-def law_graph(robot: FlexibleJointRobot, part: Partition):
-    """Symbols and step results (for tests that need intermediate expressions)."""
+def law_graph(robot: FlexibleJointRobot, part: Partition, force_filter: bool = False):
+    """Symbols and step results (for tests that need intermediate expressions).
+
+    ``force_filter``: X carries the force measurement filter's states ζ (step1.py)."""
     layout = LawLayout(robot.n, robot.m)
-    X = Variables(robot.n, robot.m)
+    X = Variables(robot.n, robot.m, force_filter)
     theta = cs.SX.sym("theta", layout.size)
     p0 = cs.SX.sym("p0", robot.layout.size)
     th = layout.unpack(theta)
@@ -57,8 +61,8 @@ def law_graph(robot: FlexibleJointRobot, part: Partition):
     return X, theta, p0, F, s1, s2, s3
 
 
-def build_law_function(robot: FlexibleJointRobot, part: Partition) -> cs.Function:
-    X, theta, p0, F, s1, s2, s3 = law_graph(robot, part)
+def build_law_function(robot: FlexibleJointRobot, part: Partition, force_filter: bool = False) -> cs.Function:
+    X, theta, p0, F, s1, s2, s3 = law_graph(robot, part, force_filter)
     Pt = F.P.T  # paper → ordinary
     outs = {
         "tau": Pt @ s3.tau, "e_lam_dot": s1.e_lam_dot, "q2d": s1.q2d, "q2d_dot": s1.q2d_dot,
@@ -79,11 +83,13 @@ class SmoothSlidingModeLaw:
     """
 
     def __init__(self, robot: FlexibleJointRobot, part: Partition, theta: np.ndarray, p0: np.ndarray,
-                 *, compiled: bool | None = None):
+                 *, compiled: bool | None = None, function: cs.Function | None = None,
+                 force_filter: bool = False):
         self.robot, self.part = robot, part
         self.n, self.m = robot.n, robot.m
         self.layout = LawLayout(self.n, self.m)
-        self.function = build_law_function(robot, part)
+        # ``function``: another graph with the law's signature and outputs (baselines.py)
+        self.function = build_law_function(robot, part, force_filter) if function is None else function
         self._f = compile_function(self.function, compiled=compiled)
         self.set_parameters(theta, p0)
         self.out = dict(zip(OUTPUT_NAMES, self._f.outputs))
@@ -92,7 +98,9 @@ class SmoothSlidingModeLaw:
         x = self._f.inputs[0]
         self._q, self._q2dot = x[:n], x[n:n + k]
         self._qm, self._qmdot = x[n + k:2 * n + k], x[2 * n + k:3 * n + k]
-        self._lam, self._e_lam_in = x[3 * n + k:3 * n + k + m], x[3 * n + k + m:]
+        self._lam, self._e_lam_in = x[3 * n + k:3 * n + k + m], x[3 * n + k + m:3 * n + k + 2 * m]
+        self.n_zeta = x.size - (3 * n + k + 2 * m)   # force measurement filter states (0: off)
+        self._zeta_in = x[3 * n + k + 2 * m:]
         self._t = self._f.inputs[1]
         th = self.layout.unpack(self.theta)
         self._alpha = th["alpha"].copy()
@@ -112,8 +120,12 @@ class SmoothSlidingModeLaw:
         self._alpha = th["alpha"].copy()
         self._Lambda_lambda = th["Lambda_lambda"].copy()
         self._filter_h = None                     # advance_filter's coefficients for this h
+        self._omega_f = th["force_filter_omega"].copy()
+        self._zeta_h = None                       # advance_zeta's matrices for this h
 
-    def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float) -> dict:
+    def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float, zeta=None) -> dict:
+        if self.n_zeta:
+            self._zeta_in[:] = zeta
         self._q[:] = q
         self._q2dot[:] = q2dot
         self._qm[:] = qm
@@ -138,3 +150,28 @@ class SmoothSlidingModeLaw:
             self._gain = np.where(a > 0, -np.expm1(-a * h) / np.where(a > 0, a, 1.0), h) * self._Lambda_lambda
             self._filter_h = h
         return self._decay * e_lam + self._gain * lam_tilde
+
+    def advance_zeta(self, zeta: np.ndarray, lam: np.ndarray, h: float) -> np.ndarray:
+        """Exact ZOH advance of the force measurement filter (λ held over h; step1.py).
+
+        Per row, ζ̇ = ω (S − I) ζ + ω e1 λ with S the shift; ζ(t+h) = Φ ζ + Γ λ from the
+        matrix exponential of the augmented system, computed once per h."""
+        m, r = self.m, self.n_zeta // self.m
+        if h != self._zeta_h:
+            from scipy.linalg import expm          # local: once per distinct h
+            self._Phi, self._Gam = [], []
+            for i in range(m):
+                w = float(self._omega_f[i])
+                A = np.zeros((r + 1, r + 1))
+                for j in range(r):
+                    A[j, j] = -w
+                    A[j, j - 1 if j else r] = w    # ζ(j−1) feeds ζj; λ (index r) feeds ζ1
+                E = expm(A * h)
+                self._Phi.append(E[:r, :r])
+                self._Gam.append(E[:r, r])
+            self._zeta_h = h
+        out = np.empty_like(zeta)
+        for i in range(m):
+            z = zeta[i::m]                          # row i's (ζ1, ζ2, ζ3): layout (ζ1 rows, ζ2 rows, …)
+            out[i::m] = self._Phi[i] @ z + self._Gam[i] * lam[i]
+        return out

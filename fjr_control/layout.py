@@ -61,6 +61,19 @@ class LawLayout:
             ("z2_off", n),
             ("delta_weighted", 1),
             ("nominal_reference", 1),  # 0: f0's q̈2 from the model (paper); 1: q̈2d + Λ ė_p (step2.py)  # 0: δ uses E^T z̃2 (paper); 1: E^T J_m0 K⁻¹ z̃2 (control_law.md §4)
+            ("force_filter_omega", m),  # ω = 2π f_c of the force measurement filter (step1.py; 0: off)
+            # baselines (fjr_control/baselines.py; unused by the smooth sliding-mode law)
+            ("rigid_kp", k),       # rigid computed torque: q̈2 = q̈2d + kd ė_p + kp e_p
+            ("rigid_kd", k),
+            ("rigid_force_kp", m),  # λ_c = λd + kp λ̃ + ki ∫λ̃
+            ("rigid_force_ki", m),
+            ("rigid_deflection_damping", n),  # −d (q̇_m − q̇): zero on a stiff joint, damps the spring mode
+            ("pdpi_kp", k),        # cascaded PD position / PI force: J^T τ_link ∋ kp e_p + kd ė_p
+            ("pdpi_kd", k),
+            ("pdpi_force_kp", m),  # λ_c = λd + kp λ̃ + ki ∫λ̃
+            ("pdpi_force_ki", m),
+            ("pdpi_rotor_kp", n),  # inner loop kp (θ_d − q_m) − kd q̇_m, paper order
+            ("pdpi_rotor_kd", n),
         ]
 
     def slices(self) -> dict[str, slice]:

@@ -33,13 +33,27 @@ import casadi as cs
 from fjr_plant.constraint import Partition
 from fjr_plant.model import FlexibleJointRobot
 
-__all__ = ["PaperFrame", "Variables"]
+__all__ = ["PaperFrame", "Variables", "FORCE_FILTER_ORDER", "force_filter_rhs"]
+
+FORCE_FILTER_ORDER = 3
+
+
+def force_filter_rhs(omega, lam, zeta, m: int):
+    """ζ̇ of the force measurement filter: a chain of FORCE_FILTER_ORDER first-order lags at ω,
+    ζ̇1 = ω (λ − ζ1), ζ̇j = ω (ζ(j−1) − ζj) (critically damped, unit DC gain; step1.py)."""
+    prev = lam
+    out = []
+    for j in range(FORCE_FILTER_ORDER):
+        zj = zeta[j * m:(j + 1) * m]
+        out.append(omega * (prev - zj))
+        prev = zj
+    return cs.vertcat(*out)
 
 
 class Variables:
     """Symbols of X and t, with named parts (SX)."""
 
-    def __init__(self, n: int, m: int):
+    def __init__(self, n: int, m: int, force_filter: bool = False):
         k = n - m
         self.n, self.m, self.k = n, m, k
         self.q = cs.SX.sym("q", n)
@@ -49,7 +63,20 @@ class Variables:
         self.lam = cs.SX.sym("lam", m)
         self.e_lam = cs.SX.sym("e_lam", m)
         self.t = cs.SX.sym("t")
-        self.X = cs.vertcat(self.q, self.q2dot, self.qm, self.qmdot, self.lam, self.e_lam)
+        parts = [self.q, self.q2dot, self.qm, self.qmdot, self.lam, self.e_lam]
+        # the force measurement filter's states ζ = (ζ1, ζ2, ζ3), 3 m entries, appended to X only
+        # when the option is on (force_measurement_filter_hz > 0; step1.py)
+        self.zeta = cs.SX.sym("zeta", FORCE_FILTER_ORDER * m) if force_filter else None
+        if force_filter:
+            parts.append(self.zeta)
+        self.X = cs.vertcat(*parts)
+
+    def lam_used(self):
+        """The force the law uses: the filter's output ζ3 when the filter is on, else λ measured."""
+        if self.zeta is None:
+            return self.lam
+        m = self.m
+        return self.zeta[(FORCE_FILTER_ORDER - 1) * m:]
 
     @property
     def size(self) -> int:

@@ -6,6 +6,9 @@ Runs the plant simulator with the controller in the loop from a parameter file
 * ``sampled`` — the law evaluated once per control period at the plant's
   ``rate_hz``, torque held (zero-order hold), saturation and rate limits applied, the
   force filter advanced exactly between samples. This is what the ROS loop does.
+  ``--delay-periods``, ``--angle-noise``, ``--force-noise``, ``--seed`` add command
+  delay and seeded white sensor noise (``run_sampled``; the task family of
+  ``bench/tasks.py`` uses them).
 * ``continuous`` — the law evaluated inside the integrator at every RK4 stage
   (fixed step ``--continuous-substeps`` per period, projection after each), the
   force filter integrated with the plant. Saturation applies; the rate limit does
@@ -36,6 +39,7 @@ from fjr_plant.simulator import build_ode, build_outputs, build_projection
 from .controller import Controller, SampledController, build_controller, check_force_orientation
 from .controller_config import CONTROLLER_SCHEMA
 from .law import OUTPUT_NAMES
+from .reduced import force_filter_rhs
 from .rundata import RunData, summary
 
 __all__ = ["load_config", "run_sampled", "run_continuous", "main"]
@@ -49,12 +53,18 @@ def load_config(path: str | Path, overrides: dict | None = None) -> tuple[dict, 
     return pv, cv
 
 
+# The PLANT_SCHEMA parameters of each constraint kind, as its params_from_values reads them
+# (what rerun_log.Geometry.from_meta needs to draw the surface of a run).
+_CONSTRAINT_META = {"line": ("constraint.normal_angle", "constraint.offset"),
+                    "circle": ("constraint.center", "constraint.radius", "constraint.side")}
+
+
 def _meta(plant: Plant, ctrl: Controller, mode: str) -> dict:
     pv = plant.values
+    kind = pv["constraint.kind"]
     return {"mode": mode, "joint_names": pv["joint_names"], "rotor_joint_names": pv["rotor_joint_names"],
             "link_lengths": pv["link_lengths"], "joint_stiffness": pv["joint_stiffness"],
-            "constraint.kind": pv["constraint.kind"],
-            "constraint.normal_angle": pv["constraint.normal_angle"], "constraint.offset": pv["constraint.offset"],
+            "constraint.kind": kind, **{key: pv[key] for key in _CONSTRAINT_META[kind]},
             "dependent_joints": pv["constraint.dependent_joints"],
             "independent_joints": plant.partition.independent, "control_rate_hz": pv["rate_hz"]}
 
@@ -154,34 +164,39 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_per
 def build_closed_loop(plant: Plant, ctrl: Controller, substeps: int) -> cs.Function:
     """One control period of the continuous-time closed loop (law inside every RK4 stage).
 
-    State ``xc = (x, e_λ)``; returns xc after ``substeps`` RK4 steps with projection.
+    State ``xc = (x, e_λ, ζ)`` (ζ: the force measurement filter, empty when off); returns xc
+    after ``substeps`` RK4 steps with projection. The angle observer (a sampled-loop device,
+    for noisy angles) is not part of this loop: its measurements are exact.
     """
     robot = plant.robot
     n, m = robot.n, robot.m
+    nz = ctrl.law.n_zeta                          # force measurement filter states (0: off)
     ind = plant.partition.independent
     ode = build_ode(robot)
     proj = build_projection(robot)
     lam_f = build_outputs(robot)
-    xc = cs.SX.sym("xc", 4 * n + m)
+    xc = cs.SX.sym("xc", 4 * n + m + nz)
     t = cs.SX.sym("t")
     dist = cs.SX.sym("dist", 4 * n)
     p = cs.SX.sym("p", robot.layout.size)
     theta = cs.SX.sym("theta", ctrl.layout.size)
     p0 = cs.SX.sym("p0", robot.layout.size)
     lim = cs.SX.sym("lim", n)
-    x, e_lam = xc[:4 * n], xc[4 * n:]
+    x, e_lam, zeta = xc[:4 * n], xc[4 * n:4 * n + m], xc[4 * n + m:]
     q, qd, qm, qmd = (x[i * n:(i + 1) * n] for i in range(4))
     lam = lam_f(x, p)[0]
-    X = cs.vertcat(q, qd[ind], qm, qmd, lam, e_lam)
+    X = cs.vertcat(q, qd[ind], qm, qmd, lam, e_lam, zeta)
     law_out = ctrl.law.function(X, t, theta, p0)
     tau = cs.fmin(cs.fmax(law_out[OUTPUT_NAMES.index("tau")], -lim), lim)
     e_lam_dot = law_out[OUTPUT_NAMES.index("e_lam_dot")]
-    rhs = cs.Function("fjr_cl_rhs", [xc, t, dist, p, theta, p0, lim],
-                      [cs.vertcat(ode(x, t, tau, dist, p)[0], e_lam_dot)])
+    parts = [ode(x, t, tau, dist, p)[0], e_lam_dot]
+    if nz:
+        parts.append(force_filter_rhs(ctrl.layout.unpack(theta)["force_filter_omega"], lam, zeta, m))
+    rhs = cs.Function("fjr_cl_rhs", [xc, t, dist, p, theta, p0, lim], [cs.vertcat(*parts)])
     names = ("dist", "p", "theta", "p0", "lim")
     args = (dist, p, theta, p0, lim)
     # MX wrapper so generated C calls rhs four times instead of inlining it
-    XC = cs.MX.sym("xc", 4 * n + m)
+    XC = cs.MX.sym("xc", 4 * n + m + nz)
     T = cs.MX.sym("t")
     H = cs.MX.sym("h")
     A_ = [cs.MX.sym(nm, a.shape[0]) for nm, a in zip(names, args)]
@@ -194,7 +209,7 @@ def build_closed_loop(plant: Plant, ctrl: Controller, substeps: int) -> cs.Funct
     xn = cs.vertcat(proj(xn[:4 * n], A_[1]), xn[4 * n:])
     sub = cs.Function("fjr_cl_substep", [XC, T, *A_, H], [xn, T + H])
     acc = sub.mapaccum("fjr_cl_acc", substeps, 2)
-    XC0, T0, DT = cs.MX.sym("xc", 4 * n + m), cs.MX.sym("t"), cs.MX.sym("dt")
+    XC0, T0, DT = cs.MX.sym("xc", 4 * n + m + nz), cs.MX.sym("t"), cs.MX.sym("dt")
     B = [cs.MX.sym(nm, a.shape[0]) for nm, a in zip(names, args)]
     xs, _ = acc(XC0, T0, *[cs.repmat(b, 1, substeps) for b in B], cs.repmat(DT / substeps, 1, substeps))
     return cs.Function("fjr_closed_loop", [XC0, T0, *B, DT], [xs[:, -1]])
@@ -208,7 +223,9 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
     dt = sim.dt
     steps = int(round(duration / dt))
     o = sim.outputs()
-    ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, np.zeros(m)]), o.t)
+    nz = law.n_zeta
+    zeta0 = np.tile(o.lam, nz // m) if nz else np.zeros(0)    # the force measurement filter at rest at λ(0)
+    ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, np.zeros(m), zeta0]), o.t)
     cl = compile_function(build_closed_loop(plant, ctrl, substeps), compiled=compiled)
     cl.inputs[2][:] = sim.dist
     cl.inputs[3][:] = sim.p
@@ -218,7 +235,7 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
     cl.inputs[7][0] = dt
     rd = RunData(n, m, steps + 1, _meta(plant, ctrl, "continuous"))
     task = _Task(cv)
-    xc = np.concatenate([sim.x, np.zeros(m)])
+    xc = np.concatenate([sim.x, np.zeros(m), zeta0])
     tau = np.zeros(n)
     t_wall = time.perf_counter()
     for k in range(steps + 1):
@@ -226,8 +243,8 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
         sim.x[:] = xc[:4 * n]
         sim.t = t
         o = sim.outputs()
-        e_lam = xc[4 * n:]
-        out = law.compute(o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam, t)
+        e_lam = xc[4 * n:4 * n + m]
+        out = law.compute(o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam, t, zeta=xc[4 * n + m:])
         np.clip(out["tau"], -ctrl.torque_limit, ctrl.torque_limit, out=tau)
         if not np.all(np.isfinite(xc)):
             raise FloatingPointError(f"non-finite state at t = {t:.4f} s")
@@ -273,7 +290,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rrd", action="store_true", help="also write an .rrd (Rerun) per mode")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML",
                     help="override a parameter, e.g. --set controller.rho_max=50")
+    ap.add_argument("--delay-periods", type=int, default=0,
+                    help="sampled mode: apply the command of sample k over period k + d (default 0)")
+    ap.add_argument("--angle-noise", type=float, default=0.0,
+                    help="sampled mode: white noise (rad, std) on the measured q and q_m (default 0)")
+    ap.add_argument("--force-noise", type=float, default=0.0,
+                    help="sampled mode: white noise (N, std) on the measured λ (default 0)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     a = ap.parse_args(argv)
+    if a.delay_periods < 0 or a.angle_noise < 0 or a.force_noise < 0:
+        ap.error("--delay-periods, --angle-noise and --force-noise must be ≥ 0")
     import yaml
     overrides: dict = {"plant": {}, "controller": {}}
     for item in a.set:
@@ -299,7 +325,8 @@ def main(argv: list[str] | None = None) -> int:
     for mode in modes:
         try:
             if mode == "sampled":
-                rd, s = run_sampled(pv, cv, a.duration)
+                rd, s = run_sampled(pv, cv, a.duration, delay_periods=a.delay_periods,
+                                    angle_noise=a.angle_noise, force_noise=a.force_noise, seed=a.seed)
             else:
                 rd, s = run_continuous(pv, cv, a.duration, substeps=a.continuous_substeps)
         except ParameterError as e:

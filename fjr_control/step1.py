@@ -25,6 +25,20 @@ elbow-down branch (elbow −1.948 rad at q2 = 0.5); the elbow-up branch (0.948) 
 Λ_λ of the opposite sign. ``controller_config`` checks this at start-up and offers
 ``force_filter_orientation: auto``.
 
+*Option (ours) — the force measurement filter* (``force_measurement_filter_hz`` = f_c > 0):
+the law uses ζ3 in place of the measured λ (in ``−A^T λ`` and in λ̃), where
+ζ̇1 = ω (λ − ζ1), ζ̇2 = ω (ζ1 − ζ2), ζ̇3 = ω (ζ2 − ζ3), ω = 2π f_c (reduced.py). ζ is
+part of X and its dynamics are part of f0 (step2.py), so N0 and w0 stay exact Lie
+derivatives; λ itself enters f0 only in ζ̇1. z1d depends on ζ3, N0 on ζ2, w0 on ζ1,
+and τ on none of the measured λ directly: a white force noise reaches τ only through
+three lags (measured: TV under 0.05 N noise from ≈ 10⁴ to the figures in bench/README.md).
+So that the filtered loop tracks the true force, λ̃ compares ζ3 with the filtered
+reference F(λd), the filter's steady-state response to λd's sine in closed form
+(amplitude |F(jω)|, phase ∠F(jω); the offset passes unchanged): a known function of t,
+differentiated exactly like λd. Without it ζ3 → λd leaves the true λ leading λd by the
+filter's phase (measured: 0.3 N at f_c = 5 Hz on the paper's λd).
+With f_c = 0 (default, the paper) X has no ζ and the law is the paper's.
+
 *Departure:* the cap ρ_max on ρ (control_law.md §6): the paper's ρ grows without
 bound, which under sampled control makes the robust terms chatter. The cap is
 smooth: ρ starts as the paper's u + v_ρ t (same value and slope at t = 0) and tends
@@ -39,7 +53,7 @@ from dataclasses import dataclass
 
 import casadi as cs
 
-from .reduced import PaperFrame
+from .reduced import FORCE_FILTER_ORDER, PaperFrame
 from .reference import blend_weight, references
 
 __all__ = ["Step1", "step1"]
@@ -64,6 +78,16 @@ class Step1:
     z1d: object
 
 
+def filtered_sine_shift(t, th):
+    """F(λd) − λd for the sine of λd, F the force measurement filter (steady state, closed form):
+    F(jω) = (1 + jω/ω_f)^−r, so the sine's amplitude becomes |F| a and its phase φ + ∠F."""
+    w = th["lamd_omega"] / cs.fmax(th["force_filter_omega"], 1e-12)
+    gain = (1 + w ** 2) ** (-FORCE_FILTER_ORDER / 2)
+    lag = -FORCE_FILTER_ORDER * cs.atan(w)
+    arg = th["lamd_omega"] * t + th["lamd_phase"]
+    return th["lamd_amp"] * (gain * cs.sin(arg + lag) - cs.sin(arg))
+
+
 def step1(F: PaperFrame, th: dict) -> Step1:
     X = F.X
     t = X.t
@@ -73,7 +97,9 @@ def step1(F: PaperFrame, th: dict) -> Step1:
     Lam = th["Lambda"]
     e_p = q2d - F.q2
     e_p_dot = q2d_dot - X.q2dot
-    lam_tilde = lamd - X.lam
+    lam = X.lam_used()                      # ζ3 with the force measurement filter on, else λ
+    lamd_law = lamd if X.zeta is None else lamd + filtered_sine_shift(t, th)
+    lam_tilde = lamd_law - lam
     e_lam_dot = -th["alpha"] * X.e_lam + th["Lambda_lambda"] * lam_tilde
     q_r = cs.vertcat(X.e_lam, q2d_dot + Lam * e_p)
     s = cs.vertcat(X.e_lam, e_p_dot + Lam * e_p)
@@ -86,7 +112,7 @@ def step1(F: PaperFrame, th: dict) -> Step1:
     xi = Y.T @ (F.T @ s)
     phi1 = (th["dphi_bar"] + th["eta1"]) * cs.tanh(rho * xi)
     phi0 = F.robot.unpack(F.p0)["masses"]
-    z1d = Y @ (phi0 + phi1) + F.B - F.A.T @ X.lam + F.Tinv_T() @ (th["psi"] * s)
+    z1d = Y @ (phi0 + phi1) + F.B - F.A.T @ lam + F.Tinv_T() @ (th["psi"] * s)
     z1d = z1d - blend_weight(t, th["blend_T"]) * th["z1_off"]   # start blend (reference.py; ours)
     return Step1(q2d, q2d_dot, lamd, e_p, e_p_dot, lam_tilde, e_lam_dot, q_r, q_r_dot, s, rho, Y, xi,
                  phi1, z1d)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import casadi as cs
 
-from .reduced import PaperFrame
+from .reduced import PaperFrame, force_filter_rhs
 from .reference import blend_weight
 from .step1 import Step1
 
@@ -38,12 +38,15 @@ def nominal_field(F: PaperFrame, s1: Step1, th: dict):
     n, m = X.n, X.m
     w = th["nominal_reference"]
     q2ddot = (1 - w) * F.q2ddot_nominal() + w * s1.q_r_dot[m:]
-    return cs.vertcat(F.qdot,                      # q̇ = J q̇2 (ordinary order)
-                      q2ddot,                      # q̈2 (see above)
-                      X.qmdot,                     # q̇_m measured
-                      cs.SX.zeros(n),              # q̈_m: unused (z2d does not depend on q̇_m)
-                      cs.SX.zeros(m),              # λ̇ = 0: unknown, in ΔN / Δw
-                      s1.e_lam_dot)                # force filter
+    parts = [F.qdot,                               # q̇ = J q̇2 (ordinary order)
+             q2ddot,                               # q̈2 (see above)
+             X.qmdot,                              # q̇_m measured
+             cs.SX.zeros(n),                       # q̈_m: unused (z2d does not depend on q̇_m)
+             cs.SX.zeros(m),                       # λ̇ = 0: unknown, in ΔN / Δw
+             s1.e_lam_dot]                         # force filter
+    if X.zeta is not None:                         # force measurement filter (step1.py): exact
+        parts.append(force_filter_rhs(th["force_filter_omega"], X.lam, X.zeta, m))
+    return cs.vertcat(*parts)
 
 
 def lie_derivative(expr, F: PaperFrame, f0):
