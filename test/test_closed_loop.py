@@ -303,7 +303,7 @@ ROBUSTNESS = [
 ]
 
 
-def test_robustness_cases_stay_bounded():
+def test_robustness_cases_stay_bounded(tmp_path):
     from bench.common import write_results
     table = []
     nominal = {}
@@ -330,11 +330,11 @@ def test_robustness_cases_stay_bounded():
         print(f"  {r['case']:<38} {r['mode']:<10} {r['max_abs_position_error_rad']:12.3e} "
               f"{r['position_error_vs_nominal']:5.2f} {r['max_abs_force_error_N']:10.3e} "
               f"{r['force_error_vs_nominal']:5.2f} {r['peak_abs_torque_Nm']:8.3g}")
-    write_results("robustness", {
+    write_results("robustness", directory=tmp_path, data={
         "description": "Max |e_p|, |λ̃| over [5,10] s of the paper scenario with a sane start under model "
                        "errors and a disturbance; written by test/test_closed_loop.py",
         "scenario": str(SANE_START.relative_to(REPO)) if SANE_START.exists() else "schema defaults + sane start",
-        "window_s": [5.0, 10.0], "cases": table})
+        "window_s": [5.0, 10.0], "cases": table})          # to tmp_path: tests leave the tree clean
     # measured: worst ratio 2.65 (estimates 0.8, position), all others ≤ 1.45
     for r in table:
         assert r["position_error_vs_nominal"] <= 5.0, r
