@@ -134,6 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--priorities", default="10,0", help="SCHED_FIFO priorities to run (0 = none)")
+    ap.add_argument("--name", default="realtime", help="results file name (bench/results/<name>.json)")
     ap.add_argument("--soak", action="store_true", help="one long run (--seconds, SCHED_FIFO 10): memory slope, "
                     "constraint drift, late-tick bursts, published vs recorded; writes bench/results/soak.json")
     a = ap.parse_args(argv)
@@ -185,7 +186,7 @@ def main(argv=None) -> int:
                     "recorder": t["recorder_missed_total"] == 0, "cpu": t["cpu_total_cores_max"] <= 1.2}
         targets[key] = t
     result["targets"] = targets
-    path = write_results("realtime", result)
+    path = write_results(a.name, result)
     print(f"\nrealtime bench: {a.runs} × {a.seconds:g} s at {result['rate_hz']:g} Hz, {config.name}; "
           f"lockstep max|e_p| {L['max_abs_position_error_rad']:.3e} rad, max|λ̃| {L['max_abs_force_error_N']:.3e} N")
     hdr = (f"{'scheduling':<14} {'run':>3} {'max|e_p|':>10} {'max|λ̃|':>9} {'TV':>11} {'on time':>8} {'answered':>9} "
