@@ -8,6 +8,9 @@
 #   make demo       build, then the closed loop over ROS 2 (plant, controller, recorder) into out/;
 #                   MODE=realtime make demo for the realtime plant (default: the file's lockstep)
 #   make bench      benchmarks into bench/results/ (figures, not tests)
+#   make bench-realtime  the 1 kHz loop over ROS 2, 5 runs with and without SCHED_FIFO (~17 min)
+#   make soak       10 minutes realtime: memory, drift, messages published vs recorded (not in CI)
+#   make fuzz       the long malformed-traffic test of both nodes on a live loop
 #   make study-tasks  every controller on every task of the family (bench/study_tasks.py)
 #   make clean      remove build/ install/ log/
 #   make distclean  clean, and remove .venv
