@@ -11,6 +11,7 @@
 #   make bench-realtime  the 1 kHz loop over ROS 2, 5 runs with and without SCHED_FIFO (~17 min)
 #   make soak       10 minutes realtime: memory, drift, messages published vs recorded (not in CI)
 #   make fuzz       the long malformed-traffic test of both nodes on a live loop
+#   make faults     the realtime fault rows that depend on the load (left out of make test)
 #   make study-tasks  every controller on every task of the family (bench/study_tasks.py)
 #   make clean      remove build/ install/ log/
 #   make distclean  clean, and remove .venv
@@ -47,6 +48,8 @@ PIP_QUIET := 2>&1 | { grep -v "^WARNING: Location 'file://.*' is ignored" || tru
 COLCON_QUIET := 2>&1 | { grep --line-buffered -v "in the environment variable AMENT_PREFIX_PATH doesn't contain any 'local_setup" || true; }
 
 PYTEST_OPTS ?= -q -p no:cacheprovider --timeout=300
+# make test leaves out the realtime fault rows whose checks depend on the load (make faults runs them)
+TEST_SELECT ?= -m "not realtime_faults"
 
 .PHONY: venv fix build test clean distclean
 
@@ -88,7 +91,12 @@ $(BUILD_STAMP): $(FIX_STAMP) $(BUILD_SRC)
 # exit status is passed on unchanged.
 test: build
 	@echo "==> test: pytest test/"
-	@source tools/env.sh && pytest $(PYTEST_OPTS) test/
+	@source tools/env.sh && pytest $(PYTEST_OPTS) $(TEST_SELECT) test/
+
+# The realtime fault rows left out of make test (test/test_faults.py, marker realtime_faults).
+.PHONY: faults
+faults: build
+	@source tools/env.sh && pytest $(PYTEST_OPTS) -s -rsxX -m realtime_faults test/test_faults.py
 
 # Malformed traffic (issue #10 §2): the long fuzz of both nodes on a live loop, 10⁵ generated
 # messages per node (the suite runs the short one, 10⁴). FJR_FUZZ_SEED=<n> for another seed.

@@ -276,3 +276,8 @@ def probe(ros_domain):
     p = RosProbe(ros_domain)
     yield p
     p.close()
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "realtime_faults: realtime fault rows whose checks depend on the "
+                            "machine's load and DDS discovery timing (make faults; make test leaves them out)")
