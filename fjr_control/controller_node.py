@@ -25,8 +25,6 @@ import casadi as cs
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
-from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -35,9 +33,10 @@ from fjr_common.cdr import CdrError, JointStateReader, encode_float64_multiarray
 from fjr_common.interfaces import command_stamp_label
 from fjr_common import diagnostics as diag
 from fjr_common import rt_loop
+from fjr_common.managed import ManagedLoopNode, TransitionCallbackReturn
 from fjr_common.params import ParameterError
 from fjr_common.ros_params import plain
-from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
+from fjr_common.ros_params import EXIT_BAD_PARAMETERS, run_node
 from fjr_plant.codegen import CompiledFunction, compile_function
 from fjr_plant.model import FlexibleJointRobot
 
@@ -100,40 +99,19 @@ def lambda_from_wrench_function(robot: FlexibleJointRobot, p, dependent, *,
     return f
 
 
-class ControllerNode(LifecycleNode):
+class ControllerNode(ManagedLoopNode):
     """The controller (node name ``controller``); see docs/interfaces.md."""
 
     def __init__(self, **kwargs):
-        super().__init__("controller", **kwargs)
-        self.values = declare_schema_parameters(self, CONTROLLER_SCHEMA)   # a bad file: exit 2 here
-        from fjr_common.rt_loop import Loop
-        self.loop = Loop(self, self.values["loop"])   # serves the lifecycle and parameter services too
-        self._pub = rt_loop.Publishing(self)
-        #: Completed with the exit code when the node must stop (a start-up check failed, shutdown).
-        self.done = Future()
-        self.failure: Exception | None = None
-        self._configured = self._active = False
+        super().__init__("controller", CONTROLLER_SCHEMA, **kwargs)
         self._answered = self._refused = self._stale_events = self._deadline_misses = self._restarts = 0
         self._stale = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag = diag.Diagnostics(self, "controller", self._health)
         self._diag_counts = (0, 0, 0)            # answered, refused, stale at the last report
-        if not self.values["managed"]:           # configure and activate at once (ros2 run as usual)
-            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                raise self.failure or ParameterError("controller: configuration failed")
-            self.trigger_activate()
+        self.start_unmanaged()
 
     # -- lifecycle (docs/interfaces.md): configure builds, activate answers, deactivate falls silent
-    def on_configure(self, state) -> TransitionCallbackReturn:
-        try:
-            self._configure()
-        except ParameterError as e:
-            self.failure = e
-            if self.values["managed"]:           # else the start fails with it: one line, exit 2
-                self.get_logger().error(f"configure failed: {e}")
-            return TransitionCallbackReturn.FAILURE
-        return TransitionCallbackReturn.SUCCESS
-
     def on_activate(self, state) -> TransitionCallbackReturn:
         self.sc.reset()                          # the next state starts the law: start blend from it
         self._stale = False

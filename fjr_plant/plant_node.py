@@ -25,20 +25,17 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from rclpy.duration import Duration
-from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
-from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState
-from fjr_common.params import ParameterError
-from fjr_common.ros_params import EXIT_BAD_PARAMETERS, declare_schema_parameters, run_node
+from fjr_common.ros_params import EXIT_BAD_PARAMETERS, run_node
 from fjr_common import diagnostics as diag
 from fjr_common import rt_loop
+from fjr_common.managed import ManagedLoopNode, TransitionCallbackReturn
 from fjr_common.cdr import CdrError, JointStateWriter, WrenchStampedWriter, parse_float64_multiarray
 from fjr_common.interfaces import parse_stamp_label
-from fjr_common.rt_loop import Loop
 
 from .codegen import compile_function
 from .plant_config import PLANT_SCHEMA, build_plant
@@ -72,35 +69,15 @@ def _percentiles(a) -> dict | None:
             "p99.9_ms": float(np.percentile(x, 99.9)), "max_ms": float(x.max()), "count": int(x.size)}
 
 
-class PlantNode(LifecycleNode):
+class PlantNode(ManagedLoopNode):
     """The simulated robot (node name ``plant``); see docs/interfaces.md."""
 
     def __init__(self, **kwargs):
-        super().__init__("plant", **kwargs)
-        self.values = declare_schema_parameters(self, PLANT_SCHEMA)   # a bad file: exit 2 here
-        self.loop = Loop(self, self.values["loop"])   # serves the lifecycle and parameter services too
-        self._pub = rt_loop.Publishing(self)
-        #: Completed (with exit code 0) when duration_s is reached, or at a lifecycle shutdown.
-        self.done = Future()
-        self.failure: Exception | None = None
-        self._configured = self._active = False
+        super().__init__("plant", PLANT_SCHEMA, **kwargs)
         self._diag = diag.Diagnostics(self, "plant", self._health)
-        if not self.values["managed"]:           # configure and activate at once (ros2 run as usual)
-            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                raise self.failure or ParameterError("plant: configuration failed")
-            self.trigger_activate()
+        self.start_unmanaged()
 
     # -- lifecycle (docs/interfaces.md): configure builds, activate runs the clock, deactivate pauses
-    def on_configure(self, state) -> TransitionCallbackReturn:
-        try:
-            self._configure()
-        except ParameterError as e:
-            self.failure = e
-            if self.values["managed"]:           # else the start fails with it: one line, exit 2
-                self.get_logger().error(f"configure failed: {e}")
-            return TransitionCallbackReturn.FAILURE
-        return TransitionCallbackReturn.SUCCESS
-
     def on_activate(self, state) -> TransitionCallbackReturn:
         if self._started and not self.lockstep:  # resume: the clock re-based, sim time goes on from k·dt
             self._t0 = time.monotonic() - self._k * self.dt - self._offset

@@ -238,6 +238,14 @@ class RosProbe:
         self.node.create_subscription(msg_type, topic, on_msg, depth)
         return rec
 
+    def call(self, srv_type, name: str, request, timeout: float = 10.0):
+        """Call a service of a node under test; its response (asserts it is there in time)."""
+        client = self.node.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=timeout), name
+        future = client.call_async(request)
+        assert self.spin_until(future.done, timeout), name
+        return future.result()
+
     def publisher(self, msg_type, topic: str, depth: int = 10):
         return self.node.create_publisher(msg_type, topic, depth)
 

@@ -19,21 +19,14 @@ TUNED = CONFIG / "tuned.yaml"
 T = 30.0
 
 
-def call(probe, srv_type, name, request, timeout=10.0):
-    client = probe.node.create_client(srv_type, name)
-    assert client.wait_for_service(timeout_sec=timeout), name
-    future = client.call_async(request)
-    assert probe.spin_until(future.done, timeout), name
-    return future.result()
-
 
 def transition(probe, node, tid):
-    res = call(probe, ChangeState, f"/{node}/change_state", ChangeState.Request(transition=Transition(id=tid)))
+    res = probe.call(ChangeState, f"/{node}/change_state", ChangeState.Request(transition=Transition(id=tid)))
     assert res.success, (node, tid)
 
 
 def state(probe, node):
-    return call(probe, GetState, f"/{node}/get_state", GetState.Request()).current_state.id
+    return probe.call(GetState, f"/{node}/get_state", GetState.Request()).current_state.id
 
 
 def stamp(m):

@@ -21,13 +21,6 @@ TUNED = CONFIG / "tuned.yaml"
 START_TIMEOUT = 30.0
 
 
-def call(probe, srv_type, name, request, timeout=10.0):
-    client = probe.node.create_client(srv_type, name)
-    assert client.wait_for_service(timeout_sec=timeout), name
-    future = client.call_async(request)
-    assert probe.spin_until(future.done, timeout), name
-    return future.result()
-
 
 def double_array(name, values):
     return Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
@@ -35,11 +28,11 @@ def double_array(name, values):
 
 
 def set_params(probe, *params):
-    return call(probe, SetParameters, "/controller/set_parameters", SetParameters.Request(parameters=list(params)))
+    return probe.call(SetParameters, "/controller/set_parameters", SetParameters.Request(parameters=list(params)))
 
 
 def get_array(probe, name):
-    res = call(probe, GetParameters, "/controller/get_parameters", GetParameters.Request(names=[name]))
+    res = probe.call(GetParameters, "/controller/get_parameters", GetParameters.Request(names=[name]))
     return list(res.values[0].double_array_value)
 
 

@@ -325,13 +325,6 @@ def test_lockstep_waits_republishes_state0_then_times_out(launch_node, probe):
 
 
 # =========================================================================== names, parameters
-def call(probe: RosProbe, srv_type, name: str, request, timeout: float = 10.0):
-    client = probe.node.create_client(srv_type, name)
-    assert client.wait_for_service(timeout_sec=timeout), name
-    future = client.call_async(request)
-    assert probe.spin_until(future.done, timeout), name
-    return future.result()
-
 
 def test_namespace_remap_and_parameters(launch_node, probe):
     js = probe.subscribe(JointState, "/robot1/js")
@@ -349,12 +342,12 @@ def test_namespace_remap_and_parameters(launch_node, probe):
 
     # rcl read the `/**/plant` section of paper.yaml exactly as the offline loader does
     names = [p.name for p in PLANT_SCHEMA.params]
-    res = call(probe, GetParameters, "/robot1/plant/get_parameters", GetParameters.Request(names=names))
+    res = probe.call(GetParameters, "/robot1/plant/get_parameters", GetParameters.Request(names=names))
     got = {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
     want = PLANT_SCHEMA.validate(load_yaml_section(PAPER, "plant"))
     assert {n: v if isinstance(v, (str, int, float, bool)) else list(v) for n, v in got.items()} == want
     assert want["timing_mode"] == "lockstep" and want["constraint.kind"] == "line"
-    res = call(probe, DescribeParameters, "/robot1/plant/describe_parameters",
+    res = probe.call(DescribeParameters, "/robot1/plant/describe_parameters",
                DescribeParameters.Request(names=["rate_hz", "substeps", "link_masses"]))
     rate, substeps, masses = res.descriptors
     assert rate.read_only and rate.floating_point_range[0].from_value == 1.0
