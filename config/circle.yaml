@@ -16,15 +16,20 @@
 # Everything else is config/tuned.yaml: the paper's §4 robot (schema defaults), the law's
 # named improvements (start blend, limits, nominal_acceleration: reference) and its open
 # parameters, unchanged — none needed retuning for the circle.
-/**/plant:
+
+# The robot description (fjr_plant/description.py), read by plant, controller and recorder:
+# the paper's arm (schema defaults) on the circle, known exactly (Assumption 2).
+/**:
   ros__parameters:
-    timing_mode: lockstep                # bit-for-bit repeatable closed loop
     constraint:
       kind: circle                       # ours: σ = s (r² − |x − c|²)/(2r), constraint.py
       center: [1.5, 0.0]                 # m; the rim passes through the wall's (1, 0)
       radius: 0.5                        # m; curvature 2 /m
       side: outside                      # the robot outside the disc, pressing inward (see above)
       dependent_joints: [1]              # the elbow, as the paper's
+/**/plant:
+  ros__parameters:
+    timing_mode: lockstep                # bit-for-bit repeatable closed loop
     initial:
       joint_positions: [0.5, -2.0]       # paper q2(0) = 0.5 (shoulder); guess −2.0 → elbow −1.672, elbow down
       rotor: static                      # ours: at rest, pressing with λ(0) = λd(0) = 5 N
@@ -32,12 +37,6 @@
 /**/controller:
   ros__parameters:
     use_sim_time: true
-    constraint:                          # exactly known (Assumption 2): the plant's circle
-      kind: circle
-      center: [1.5, 0.0]
-      radius: 0.5
-      side: outside
-      dependent_joints: [1]
     link_mass_estimates: [1.2, 1.2]      # paper: estimates 1.2 against true 1.0
     # --- named departures from the printed law, as config/tuned.yaml
     nominal_acceleration: reference      # [model] f0 uses q̈2d + Λ ė_p (step2.py)

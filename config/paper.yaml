@@ -8,20 +8,27 @@
 # fjr_plant/plant_config.py (PLANT_SCHEMA), which also gives units and ranges.
 # fjr_common.params.load_yaml_section reads this same file for the offline tools.
 
-/**/plant:
+# The robot description (fjr_plant/description.py): one section read by every node — plant,
+# controller and recorder (`/**` matches any node name). The constraint is known exactly
+# (the paper's Assumption 2), and so are the link lengths.
+/**:
   ros__parameters:
     joint_names: [shoulder, elbow]                        # paper §4: two links (names ours)
     rotor_joint_names: [shoulder_rotor, elbow_rotor]      # ours: names of the two rotors
     link_lengths: [1.0, 1.0]                              # paper §4: a1 = a2 = 1 (m)
-    link_masses: [1.0, 1.0]                               # paper §4: m1 = m2 = 1 (kg), the true masses
     gravity: 9.8                                          # paper §4: g = 9.8 m/s²
-    joint_stiffness: [20.0, 20.0]                         # paper §4: K = diag(20, 20) (N·m/rad)
-    rotor_inertia: [0.5, 0.5]                             # paper §4: J_m = diag(0.5, 0.5) (kg·m²)
     constraint:
       kind: line                                          # paper §4: the constraint x = 1 is a line
       normal_angle: 0.0                                   # paper §4: normal along +x (the wall x = 1)
       offset: 1.0                                         # paper §4: x = 1 (m)
       dependent_joints: [1]                               # paper §4: q1 (dependent) is the elbow, q2 the shoulder (control_law.md §1)
+
+# The plant: the true robot (masses, stiffness, rotor inertia), its start and its timing.
+/**/plant:
+  ros__parameters:
+    link_masses: [1.0, 1.0]                               # paper §4: m1 = m2 = 1 (kg), the true masses
+    joint_stiffness: [20.0, 20.0]                         # paper §4: K = diag(20, 20) (N·m/rad)
+    rotor_inertia: [0.5, 0.5]                             # paper §4: J_m = diag(0.5, 0.5) (kg·m²)
     initial:
       joint_positions: [0.5, -2.0]                        # paper §4: q2(0) = 0.5 is the shoulder; -2.0 ours: Newton guess for the elbow → −1.948, elbow down, the branch where the paper's law is stable (fjr_control/step1.py)
       independent_velocities: [0.0]                       # paper §4: q̇2(0) = 0
@@ -37,19 +44,10 @@
 /**/controller:
   ros__parameters:
     use_sim_time: true                                    # ours: the lockstep plant publishes /clock and stamps with sim time
-    joint_names: [shoulder, elbow]                        # ours: as the plant's
-    rotor_joint_names: [shoulder_rotor, elbow_rotor]      # ours: as the plant's
     # nominal model (what the controller believes)
-    link_lengths: [1.0, 1.0]                              # paper §4: a1 = a2 = 1 (m), known
-    gravity: 9.8                                          # paper §4: g = 9.8 m/s²
     link_mass_estimates: [1.2, 1.2]                       # paper §4: φ0, estimated masses 1.2 against the true 1 (kg)
     joint_stiffness: [20.0, 20.0]                         # paper §4: K = diag(20, 20) (N·m/rad), nominal
     rotor_inertia: [0.5, 0.5]                             # paper §4: J_m0 = diag(0.5, 0.5) (kg·m²), nominal
-    constraint:
-      kind: line                                          # paper §4: the wall x = 1, exactly known (Assumption 2)
-      normal_angle: 0.0                                   # paper §4: normal along +x
-      offset: 1.0                                         # paper §4: x = 1 (m)
-      dependent_joints: [1]                               # paper §4: q1 (dependent) is the elbow
     # gains
     psi: [20.0, 20.0]                                     # paper §4: ψ = 20 I
     beta1: [35.0, 30.0]                                   # paper §4: β1 = diag(30, 35) in its (elbow, shoulder) order

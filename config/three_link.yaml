@@ -31,21 +31,24 @@
 # (tuned.yaml with an elbow mass of 0.3 kg instead of 1 diverges).
 # Measured (fjr-sim sampled, 10 s): [5,10] s max|e_p| 5.2e-3 rad, max|λ̃| 1.9e-2 N, peak |τ|
 # 21.5 N·m, TV 6.1 / 2.2 / 1.3 N·m/s (the 200 N·m limit engages in the first 45 ms only).
-/**/plant:
+# The robot description (fjr_plant/description.py), read by plant, controller and recorder.
+/**:
   ros__parameters:
-    timing_mode: lockstep                       # bit-for-bit repeatable closed loop
     joint_names: [shoulder, elbow, wrist]
     rotor_joint_names: [shoulder_rotor, elbow_rotor, wrist_rotor]
     link_lengths: [0.8, 0.6, 0.4]               # m
-    link_masses: [1.0, 0.8, 0.5]                # kg, true point masses at the link tips
     gravity: 9.8
-    joint_stiffness: [20.0, 20.0, 20.0]         # N·m/rad, the paper's K per joint
-    rotor_inertia: [0.5, 0.5, 0.5]              # kg·m², the paper's J_m per joint
     constraint:
       kind: line
       normal_angle: 0.0                         # the paper's wall x = 1
       offset: 1.0
       dependent_joints: [1]                     # the elbow (see above)
+/**/plant:
+  ros__parameters:
+    timing_mode: lockstep                       # bit-for-bit repeatable closed loop
+    link_masses: [1.0, 0.8, 0.5]                # kg, true point masses at the link tips
+    joint_stiffness: [20.0, 20.0, 20.0]         # N·m/rad, the paper's K per joint
+    rotor_inertia: [0.5, 0.5, 0.5]              # kg·m², the paper's J_m per joint
     initial:
       joint_positions: [0.5, -2.0, -0.2]        # shoulder, (elbow: Newton guess → −1.687, elbow down), wrist
       independent_velocities: [0.0, 0.0]
@@ -61,19 +64,10 @@
 /**/controller:
   ros__parameters:
     use_sim_time: true
-    joint_names: [shoulder, elbow, wrist]
-    rotor_joint_names: [shoulder_rotor, elbow_rotor, wrist_rotor]
     # nominal model
-    link_lengths: [0.8, 0.6, 0.4]
-    gravity: 9.8
     link_mass_estimates: [1.2, 0.96, 0.6]       # 1.2× the true masses
     joint_stiffness: [20.0, 20.0, 20.0]
     rotor_inertia: [0.5, 0.5, 0.5]
-    constraint:
-      kind: line
-      normal_angle: 0.0
-      offset: 1.0
-      dependent_joints: [1]
     # gains: the paper's per joint (β1: the paper's shoulder 35 and elbow 30, the wrist as the elbow)
     psi: [20.0, 20.0, 20.0]
     beta1: [35.0, 30.0, 30.0]
@@ -111,13 +105,3 @@
     pdpi_kd: [10.0, 10.0]
     pdpi_rotor_kp: [20.0, 20.0, 20.0]
     pdpi_rotor_kd: [5.0, 5.0, 5.0]
-# The recorder (make demo DEMO_CONFIG=config/three_link.yaml): the arm it draws.
-/**/recorder:
-  ros__parameters:
-    joint_names: [shoulder, elbow, wrist]
-    rotor_joint_names: [shoulder_rotor, elbow_rotor, wrist_rotor]
-    link_lengths: [0.8, 0.6, 0.4]
-    constraint:
-      normal_angle: 0.0
-      offset: 1.0
-      dependent_joints: [1]

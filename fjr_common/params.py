@@ -160,12 +160,14 @@ class Schema:
                 raise ParameterError(f"{where}: {e}") from None
         return values
 
-    def markdown_table(self) -> str:
-        """The README's table; a 'live' column when some parameters may be set at run time."""
-        live = any(not p.read_only for p in self.params)
+    def markdown_table(self, skip=frozenset()) -> str:
+        """The README's table (without the parameters named in ``skip``); a 'live' column when
+        some parameters may be set at run time."""
+        params = [p for p in self.params if p.name not in skip]
+        live = any(not p.read_only for p in params)
         rows = ["| parameter | type | default | range | unit |" + (" live |" if live else "") + " description |",
                 "|---|---|---|---|---|" + ("---|" if live else "") + "---|"]
-        for p in self.params:
+        for p in params:
             mark = (" ✓ |" if not p.read_only else " |") if live else ""
             rows.append(f"| `{p.name}` | {p.type} | `{p.default!r}` | {p.doc_range()} | {p.unit} |{mark} {p.description} |")
         return "\n".join(rows)

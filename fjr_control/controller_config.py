@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 
 from fjr_plant.constraint import make_constraint
-from fjr_common.params import Param, ParameterError, Schema, check_dependent_joints, joint_vector, loop_parameters
+from fjr_common.params import Param, ParameterError, Schema, joint_vector, loop_parameters
+from fjr_plant.description import ROBOT_DESCRIPTION, check_robot_description
 
 __all__ = ["CONTROLLER_SCHEMA", "SAFE_COMMAND_DOC", "LIVE_PARAMETERS"]
 
@@ -28,11 +29,7 @@ _vec = joint_vector
 
 def _check(v: dict) -> None:
     n = len(v["joint_names"])
-    dep = v["constraint.dependent_joints"]
-    check_dependent_joints(v)
     m = make_constraint(v["constraint.kind"]).m
-    if len(dep) != m:
-        raise ParameterError(f"parameter 'constraint.dependent_joints': needs {m} entries")
     k = n - m
     for name in ("Lambda", "reference.q2d.offset", "reference.q2d.amplitude", "reference.q2d.omega",
                  "reference.q2d.phase"):
@@ -53,30 +50,12 @@ def _check(v: dict) -> None:
 
 
 CONTROLLER_SCHEMA = Schema("controller", [
-    Param("joint_names", "string[]", ["shoulder", "elbow"], "Link joint names (looked up by name in "
-          "joint_states, any order).", min_length=2),
-    Param("rotor_joint_names", "string[]", ["shoulder_rotor", "elbow_rotor"], "Rotor joint names.",
-          length="joint_names"),
-    # nominal model (what the controller believes)
-    _vec("link_lengths", [1.0, 1.0], "Link lengths a_i (known).", "m", 1e-3, 100.0),
-    Param("gravity", "double", 9.8, "Gravity (known).", min=0.0, max=100.0, unit="m/s²"),
+    *ROBOT_DESCRIPTION,
+    # nominal model (what the controller believes; the robot description is known exactly)
     _vec("link_mass_estimates", [1.2, 1.2], "φ0: estimated link masses (paper: 1.2 against true 1).", "kg",
          1e-3, 1e4),
     _vec("joint_stiffness", [20.0, 20.0], "Nominal K (z1 = K q_m, B = K q).", "N·m/rad", 1e-3, 1e7),
     _vec("rotor_inertia", [0.5, 0.5], "Nominal J_m0.", "kg·m²", 1e-6, 1e4),
-    Param("constraint.kind", "string", "line", "Constraint shape (exactly known, Assumption 2): 'line' "
-          "(constraint.normal_angle, constraint.offset) or 'circle' (constraint.center, constraint.radius, "
-          "constraint.side), as the plant's.", choices=("line", "circle")),
-    Param("constraint.normal_angle", "double", 0.0, "Line normal angle θ.", min=-math.pi, max=math.pi,
-          unit="rad"),
-    Param("constraint.offset", "double", 1.0, "Line offset d.", min=-100.0, max=100.0, unit="m"),
-    Param("constraint.center", "double[]", [2.0, 0.0], "Circle: center (c_x, c_y).", min=-100.0, max=100.0,
-          length=2, unit="m"),
-    Param("constraint.radius", "double", 1.0, "Circle: radius r.", min=1e-3, max=100.0, unit="m"),
-    Param("constraint.side", "string", "outside", "Circle: the robot's side, 'inside' or 'outside' of the disc.",
-          choices=("inside", "outside")),
-    Param("constraint.dependent_joints", "int[]", [1], "Dependent joint indices (ordinary order).",
-          min=0, max=7),
     # gains (paper §4 values as defaults, in ordinary joint order)
     _vec("psi", [20.0, 20.0], "ψ = diag, step 1 (paper 20 I).", "", 0.0, 1e6),
     _vec("beta1", [35.0, 30.0], "β1, step 2 (paper diag(30, 35) in its (elbow, shoulder) order).", "",
@@ -199,7 +178,7 @@ CONTROLLER_SCHEMA = Schema("controller", [
           "base, start blend): a plant restarted, or sim time that jumped.", min=1e-3, max=1e6, unit="s"),
     Param("wrench_max_age_s", "double", 0.05, "A state is answered with the latest wrench no older than "
           "this (stamp difference); else it is refused as missing force.", min=0.0, max=10.0, unit="s"),
-], checks=[_check])
+], checks=[check_robot_description, _check])
 
 
 #: Parameters that may be changed on a running controller (``ros2 param set``, rqt_reconfigure):

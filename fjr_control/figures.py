@@ -44,7 +44,7 @@ def _names(rd: RunData):
     rotors = list(meta.get("rotor_joint_names", [f"{j} rotor" for j in joints]))
     ind = meta.get("independent_joints")
     if ind is None:
-        dep = meta.get("dependent_joints", list(range(rd.m)))
+        dep = meta.get("constraint.dependent_joints", list(range(rd.m)))
         ind = [i for i in range(rd.n) if i not in dep]
     return joints, rotors, [joints[i] for i in ind]
 

@@ -38,7 +38,7 @@ from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState, ControllerState
 from fjr_common.params import Param, ParameterError, Schema
-from fjr_common.params import check_dependent_joints
+from fjr_plant.description import ROBOT_DESCRIPTION, check_robot_description
 from fjr_common.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
                                   exit_bad_start)
 
@@ -59,13 +59,6 @@ DRAIN_MAX_S = 5.0
 WARN_PERIOD_S = 1.0
 
 
-def _check_recorder(v: dict) -> None:
-    n = len(v["joint_names"])
-    check_dependent_joints(v)
-    if len(set(v["joint_names"]) | set(v["rotor_joint_names"])) != 2 * n:
-        raise ParameterError("parameter 'rotor_joint_names': joint and rotor names must all be distinct")
-
-
 RECORDER_SCHEMA = Schema("recorder", [
     Param("sink", "string", "save", "Where the recording goes: 'save' (.rrd at path), 'connect' (viewer "
           "or gRPC server at url), 'connect+save' or 'save+connect' (both), 'spawn' (start a viewer).",
@@ -75,16 +68,7 @@ RECORDER_SCHEMA = Schema("recorder", [
     Param("application_id", "string", "fjr", "Rerun application id."),
     Param("connect_timeout_s", "double", 1.0, "'connect': TCP reachability check of url's host:port.",
           min=0.01, max=60.0, unit="s"),
-    Param("joint_names", "string[]", ["shoulder", "elbow"], "Link joint names, base to tip.", min_length=2),
-    Param("rotor_joint_names", "string[]", ["shoulder_rotor", "elbow_rotor"], "Rotor joint names.",
-          length="joint_names"),
-    Param("link_lengths", "double[]", [1.0, 1.0], "Link lengths a_i (for the arm drawing).", min=1e-3,
-          max=100.0, length="joint_names", unit="m"),
-    Param("constraint.normal_angle", "double", 0.0, "Angle θ of the line's normal n = (cos θ, sin θ).",
-          min=-math.pi, max=math.pi, unit="rad"),
-    Param("constraint.offset", "double", 1.0, "Offset d of the line n·x = d.", min=-100.0, max=100.0, unit="m"),
-    Param("constraint.dependent_joints", "int[]", [1], "Dependent joints (0-based): the reference point "
-          "solves them for the end effector on the line.", min=0, max=7),
+    *ROBOT_DESCRIPTION,           # what it draws: the arm, the surface, the joint names (description.py)
     Param("force_arrow_scale", "double", 0.05, "Length of the force arrows per newton.", min=0.0, max=100.0,
           unit="m/N"),
     Param("deflection_scale", "double", 1.0, "Rotor ticks: angle to their link = this × (q_m − q).",
@@ -109,7 +93,7 @@ RECORDER_SCHEMA = Schema("recorder", [
           "file (MCAP, rosbag2's storage format), readable by ros2 bag, Foxglove, PlotJuggler."),
     Param("stats_path", "string", "", "If set: JSON with message counts, receive lag and flush times, "
           "written at exit."),
-], checks=[_check_recorder])
+], checks=[check_robot_description])
 
 # --------------------------------------------------------------------------- sinks
 def check_path(path: str) -> Path:
@@ -191,9 +175,7 @@ class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
         v = self.values = declare_schema_parameters(self, RECORDER_SCHEMA)
-        self.geo = Geometry(joint_names=v["joint_names"], rotor_names=v["rotor_joint_names"],
-                            link_lengths=v["link_lengths"], normal_angle=v["constraint.normal_angle"],
-                            offset=v["constraint.offset"], dependent_joints=v["constraint.dependent_joints"])
+        self.geo = Geometry.from_description(v)
         self.rec = open_recording(v, make_blueprint(self.geo))
         self.log = RunLogger(self.rec, self.geo, force_arrow_scale=v["force_arrow_scale"],
                              deflection_scale=v["deflection_scale"])

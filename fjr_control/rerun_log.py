@@ -24,6 +24,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from fjr_plant.constraint import Surface, make_constraint
+from fjr_plant.description import ROBOT_DESCRIPTION
 from fjr_plant.geometry import ArmGeometry
 
 __all__ = ["Geometry", "RunLogger", "log_run", "make_blueprint", "TIMELINE", "COMMAND_TIMELINE",
@@ -178,24 +179,25 @@ class Geometry:
         return float(sum(self.link_lengths))
 
     @classmethod
-    def from_meta(cls, meta: Mapping) -> "Geometry":
-        """From RunData.meta (keys joint_names, rotor_joint_names, link_lengths,
-        dependent_joints, constraint.kind (default 'line') and the kind's parameters:
-        line constraint.normal_angle, constraint.offset (defaults 0, 1); circle
-        constraint.center, constraint.radius, constraint.side (required))."""
-        kind = str(meta.get("constraint.kind", "line"))
-        common = dict(joint_names=tuple(meta.get("joint_names", cls.joint_names)),
-                      rotor_names=tuple(meta.get("rotor_joint_names", cls.rotor_names)),
-                      link_lengths=tuple(float(a) for a in meta.get("link_lengths", cls.link_lengths)),
-                      dependent_joints=tuple(int(i) for i in meta.get("dependent_joints", cls.dependent_joints)))
-        if kind == "line":
-            return cls(**common, normal_angle=float(meta.get("constraint.normal_angle", cls.normal_angle)),
-                       offset=float(meta.get("constraint.offset", cls.offset)))
-        try:
-            c = make_constraint(kind).params_from_values(meta)
-        except KeyError as e:
-            raise ValueError(f"geometry: the meta has no {e.args[0]!r} for its '{kind}' constraint") from None
-        return cls(**common, constraint_kind=kind, constraint_params=tuple(c))
+    def from_description(cls, values: Mapping) -> "Geometry":
+        """From the robot description's values (fjr_plant/description.py: a node's validated
+        parameters, or a run's meta, which carries them under the same names). Missing
+        names take the description's defaults, except the parameters of a constraint kind
+        other than the default line, which must be given."""
+        defaults = {p.name: p.default for p in ROBOT_DESCRIPTION}
+        get = lambda name: values.get(name, defaults[name])  # noqa: E731
+        kind = str(get("constraint.kind"))
+        constraint = make_constraint(kind)
+        names = constraint.value_names()
+        if kind != defaults["constraint.kind"]:
+            missing = [nm for nm in names if nm not in values]
+            if missing:
+                raise ValueError(f"geometry: no {missing[0]!r} for the '{kind}' constraint")
+        c = constraint.params_from_values({nm: get(nm) for nm in names})
+        return cls(joint_names=tuple(get("joint_names")), rotor_names=tuple(get("rotor_joint_names")),
+                   link_lengths=tuple(float(a) for a in get("link_lengths")),
+                   dependent_joints=tuple(int(i) for i in get("constraint.dependent_joints")),
+                   constraint_kind=kind, constraint_params=tuple(c))
 
     def points(self, q) -> np.ndarray:
         """Base and link tips, (n+1, 2): forward kinematics, angles cumulative."""
@@ -595,7 +597,7 @@ def log_run(rundata, path_rrd: str | Path, *, application_id: str = "fjr", recor
     """Write a RunData (fjr_control.rundata) to an .rrd with the live recorder's layout.
 
     Meta keys used: ``joint_names``, ``rotor_joint_names``, ``link_lengths``,
-    ``constraint.kind`` and its parameters (Geometry.from_meta), ``dependent_joints`` (defaults: the
+    ``constraint.kind`` and its parameters (Geometry.from_description), ``constraint.dependent_joints`` (defaults: the
     paper's arm), and ``joint_stiffness`` (K, per joint) for the link-joint efforts
     K (q_m − q) of ``joint_states/effort/<joint>``: without it those entities are not
     written. Per sample i, as the plant and controller would publish it at t[i]:
@@ -606,7 +608,7 @@ def log_run(rundata, path_rrd: str | Path, *, application_id: str = "fjr", recor
     """
     path = Path(path_rrd)
     path.parent.mkdir(parents=True, exist_ok=True)
-    geo = Geometry.from_meta(rundata.meta)
+    geo = Geometry.from_description(rundata.meta)
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
     rec.set_sinks(rr.FileSink(str(path)), default_blueprint=make_blueprint(geo))
     log = RunLogger(rec, geo, force_arrow_scale=force_arrow_scale, deflection_scale=deflection_scale,

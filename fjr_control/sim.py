@@ -33,6 +33,7 @@ import numpy as np
 
 from fjr_plant.codegen import compile_function
 from fjr_common.params import ParameterError, load_yaml_section
+from fjr_plant.description import ROBOT_DESCRIPTION
 from fjr_plant.plant_config import PLANT_SCHEMA, Plant, build_plant
 from fjr_plant.simulator import build_ode, build_outputs, build_projection
 
@@ -53,19 +54,12 @@ def load_config(path: str | Path, overrides: dict | None = None) -> tuple[dict, 
     return pv, cv
 
 
-# The PLANT_SCHEMA parameters of each constraint kind, as its params_from_values reads them
-# (what rerun_log.Geometry.from_meta needs to draw the surface of a run).
-_CONSTRAINT_META = {"line": ("constraint.normal_angle", "constraint.offset"),
-                    "circle": ("constraint.center", "constraint.radius", "constraint.side")}
-
-
 def _meta(plant: Plant, ctrl: Controller, mode: str) -> dict:
+    """The run's meta: the robot description under its own names (what
+    rerun_log.Geometry.from_description draws from), and the run's mode and rate."""
     pv = plant.values
-    kind = pv["constraint.kind"]
-    return {"mode": mode, "joint_names": pv["joint_names"], "rotor_joint_names": pv["rotor_joint_names"],
-            "link_lengths": pv["link_lengths"], "joint_stiffness": pv["joint_stiffness"],
-            "constraint.kind": kind, **{key: pv[key] for key in _CONSTRAINT_META[kind]},
-            "dependent_joints": pv["constraint.dependent_joints"],
+    return {"mode": mode, **{p.name: pv[p.name] for p in ROBOT_DESCRIPTION},
+            "joint_stiffness": pv["joint_stiffness"],
             "independent_joints": plant.partition.independent, "control_rate_hz": pv["rate_hz"]}
 
 

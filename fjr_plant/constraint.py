@@ -31,9 +31,12 @@ from typing import Mapping
 import casadi as cs
 import numpy as np
 
+from fjr_common.params import Param
+
 from .codegen import compile_function
 
-__all__ = ["Constraint", "LineConstraint", "CircleConstraint", "make_constraint", "Surface", "Partition"]
+__all__ = ["Constraint", "LineConstraint", "CircleConstraint", "make_constraint", "Surface", "Partition",
+           "KINDS", "constraint_parameters"]
 
 
 class Constraint:
@@ -54,9 +57,20 @@ class Constraint:
         raise NotImplementedError
 
     @classmethod
+    def parameters(cls) -> list[Param]:  # pragma: no cover - interface
+        """The schema entries ``constraint.<name>`` this shape reads (the robot description,
+        fjr_plant/description.py): declared here, once, for every node."""
+        raise NotImplementedError
+
+    @classmethod
+    def value_names(cls) -> tuple[str, ...]:
+        """The dotted names :meth:`params_from_values` reads."""
+        return tuple(p.name for p in cls.parameters())
+
+    @classmethod
     def params_from_values(cls, values: Mapping) -> np.ndarray:  # pragma: no cover - interface
-        """The parameter vector c from flat dotted values (``constraint.*`` of
-        PLANT_SCHEMA, or a run's meta)."""
+        """The parameter vector c from flat dotted values (``constraint.*`` of the robot
+        description, or a run's meta)."""
         raise NotImplementedError
 
     def exact_surface_points(self, c, half_length: float, center, count: int) -> np.ndarray | None:
@@ -81,6 +95,16 @@ class LineConstraint(Constraint):
     def sigma(self, x, c):
         theta, d = c[0], c[1]
         return d - (cs.cos(theta) * x[0] + cs.sin(theta) * x[1])
+
+    @classmethod
+    def parameters(cls) -> list[Param]:
+        return [
+            Param("constraint.normal_angle", "double", 0.0,
+                  "Line: angle θ of the unit normal n = (cos θ, sin θ) pointing into the surface "
+                  "(0 = the paper's wall x = offset).", min=-math.pi, max=math.pi, unit="rad"),
+            Param("constraint.offset", "double", 1.0, "Line: offset d of n·x = d.", min=-100.0, max=100.0,
+                  unit="m"),
+        ]
 
     @classmethod
     def params_from_values(cls, values: Mapping) -> np.ndarray:
@@ -166,6 +190,19 @@ class CircleConstraint(Constraint):
         return np.array([center[0], center[1], float(radius), s])
 
     @classmethod
+    def parameters(cls) -> list[Param]:
+        return [
+            Param("constraint.center", "double[]", [2.0, 0.0],
+                  "Circle: center (c_x, c_y) of |x − c| = r (default: the disc of radius 1 touching the "
+                  "paper's wall x = 1 at (1, 0)).", min=-100.0, max=100.0, length=2, unit="m"),
+            Param("constraint.radius", "double", 1.0, "Circle: radius r.", min=1e-3, max=100.0, unit="m"),
+            Param("constraint.side", "string", "outside",
+                  "Circle: the robot's side, 'inside' (the disc's interior; the end effector presses "
+                  "outward on the rim) or 'outside' (the exterior; it presses inward).",
+                  choices=tuple(cls.SIDES)),
+        ]
+
+    @classmethod
     def params_from_values(cls, values: Mapping) -> np.ndarray:
         """c from ``constraint.center`` ([cx, cy]), ``constraint.radius`` and
         ``constraint.side``."""
@@ -185,7 +222,10 @@ class CircleConstraint(Constraint):
         return self.surface_points(c, count)
 
 
-_KINDS = {"line": LineConstraint, "circle": CircleConstraint}
+#: The shapes, by ``constraint.kind``. A new shape: its class (σ, parameters,
+#: params_from_values) and one entry here; schemas, nodes and drawings follow.
+KINDS = {"line": LineConstraint, "circle": CircleConstraint}
+_KINDS = KINDS
 
 
 def make_constraint(kind: str) -> Constraint:
@@ -193,6 +233,20 @@ def make_constraint(kind: str) -> Constraint:
         return _KINDS[kind]()
     except KeyError:
         raise ValueError(f"unknown constraint kind {kind!r}; known: {sorted(_KINDS)}") from None
+
+
+def constraint_parameters() -> list[Param]:
+    """``constraint.kind``, every shape's parameters and ``constraint.dependent_joints``:
+    the constraint's part of the robot description."""
+    kinds = ", ".join(f"'{k}' ({', '.join(cls.value_names())})" for k, cls in KINDS.items())
+    out = [Param("constraint.kind", "string", "line", f"Constraint shape (exactly known, Assumption 2): {kinds}.",
+                 choices=tuple(KINDS))]
+    for cls in KINDS.values():
+        out += cls.parameters()
+    out.append(Param("constraint.dependent_joints", "int[]", [1],
+                     "Indices (0-based, ordinary order) of the dependent joints q1 = Ω(q2), one per "
+                     "constraint row; the paper's demo: the elbow.", min=0, max=7))
+    return out
 
 
 class Surface:

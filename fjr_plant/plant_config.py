@@ -1,5 +1,8 @@
 """The plant's parameter schema and the factory that builds a simulator from it.
 
+The schema is the robot description (``description.py``, shared by every node) and the
+plant's own: the true masses, stiffness and rotor inertia, the initial state, timing.
+
 Used by the plant node (``ros2 run fjr plant``) and by the offline closed loop
 (``fjr-sim``), so both read the same ``config/*.yaml`` with the same checks.
 """
@@ -13,7 +16,8 @@ import numpy as np
 
 from .constraint import LineConstraint, Partition, make_constraint
 from .model import FlexibleJointRobot
-from fjr_common.params import Param, ParameterError, Schema, check_dependent_joints, joint_vector, loop_parameters
+from fjr_common.params import Param, ParameterError, Schema, joint_vector, loop_parameters
+from .description import ROBOT_DESCRIPTION, check_robot_description
 from .simulator import Simulator
 
 __all__ = ["PLANT_SCHEMA", "Plant", "build_plant", "SAFE_TORQUE_DOC"]
@@ -28,14 +32,7 @@ SAFE_TORQUE_DOC = (
 
 def _check_plant(v: dict) -> None:
     n = len(v["joint_names"])
-    if len(set(v["joint_names"]) | set(v["rotor_joint_names"])) != 2 * n:
-        raise ParameterError("parameter 'rotor_joint_names': joint and rotor names must all be distinct")
-    dep = v["constraint.dependent_joints"]
-    check_dependent_joints(v)
     m = make_constraint(v["constraint.kind"]).m
-    if len(dep) != m:
-        raise ParameterError(f"parameter 'constraint.dependent_joints': a '{v['constraint.kind']}' "
-                             f"constraint has {m} row(s), so {m} dependent joint(s), got {len(dep)}")
     for name in ("initial.contact_force",):
         if len(v[name]) != m:
             raise ParameterError(f"parameter '{name}': needs {m} entries (one per constraint row)")
@@ -48,34 +45,11 @@ _vec = joint_vector
 
 
 PLANT_SCHEMA = Schema("plant", [
-    Param("joint_names", "string[]", ["shoulder", "elbow"],
-          "Link joint names, base to tip; their number n is the number of links (1–4 tested).",
-          min_length=2),
-    Param("rotor_joint_names", "string[]", ["shoulder_rotor", "elbow_rotor"],
-          "Rotor (motor-side) joint names, in the same order.", length="joint_names"),
-    _vec("link_lengths", [1.0, 1.0], "Link lengths a_i.", "m", 1e-3, 100.0),
+    *ROBOT_DESCRIPTION,
     _vec("link_masses", [1.0, 1.0], "True point masses m_i at the link tips (φ).", "kg", 1e-3, 1e4),
-    Param("gravity", "double", 9.8, "Gravity along −y of the base frame.", min=0.0, max=100.0, unit="m/s²"),
     _vec("joint_stiffness", [20.0, 20.0], "Joint stiffness K = diag(k_i).", "N·m/rad", 1e-3, 1e7),
     _vec("rotor_inertia", [0.5, 0.5], "Rotor inertia J_m = diag(j_i), reflected to the link side.", "kg·m²",
          1e-6, 1e4),
-    Param("constraint.kind", "string", "line",
-          "Constraint shape: 'line' (constraint.normal_angle, constraint.offset) or 'circle' "
-          "(constraint.center, constraint.radius, constraint.side).", choices=("line", "circle")),
-    Param("constraint.normal_angle", "double", 0.0,
-          "Line: angle θ of the unit normal n = (cos θ, sin θ) pointing into the surface "
-          "(0 = the paper's wall x = offset).", min=-math.pi, max=math.pi, unit="rad"),
-    Param("constraint.offset", "double", 1.0, "Line: offset d of n·x = d.", min=-100.0, max=100.0, unit="m"),
-    Param("constraint.center", "double[]", [2.0, 0.0],
-          "Circle: center (c_x, c_y) of |x − c| = r (default: the disc of radius 1 touching the "
-          "paper's wall x = 1 at (1, 0)).", min=-100.0, max=100.0, length=2, unit="m"),
-    Param("constraint.radius", "double", 1.0, "Circle: radius r.", min=1e-3, max=100.0, unit="m"),
-    Param("constraint.side", "string", "outside",
-          "Circle: the robot's side, 'inside' (the disc's interior; the end effector presses outward "
-          "on the rim) or 'outside' (the exterior; it presses inward).", choices=("inside", "outside")),
-    Param("constraint.dependent_joints", "int[]", [1],
-          "Indices (0-based, ordinary order) of the dependent joints q1 = Ω(q2); "
-          "the paper's demo: the elbow.", min=0, max=7),
     _vec("initial.joint_positions", [0.5, -2.0],
          "Initial joint angles; the dependent entries are only the Newton guess for q1 = Ω(q2) "
          "(paper: shoulder 0.5; guess −2.0 picks the elbow-down solution −1.948, the branch on "
@@ -125,7 +99,7 @@ PLANT_SCHEMA = Schema("plant", [
     Param("max_abs_torque", "double", 1e6,
           "Commands with any |τ_i| above this are refused as implausible (not clipped).", min=0.0, unit="N·m"),
     *loop_parameters(),
-], checks=[_check_plant])
+], checks=[check_robot_description, _check_plant])
 
 
 @dataclass

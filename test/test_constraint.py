@@ -437,9 +437,9 @@ def test_recorder_draws_the_circle_with_the_arm(tmp_path):
     geo = Geometry(constraint_kind="circle", constraint_params=c)
     meta = {"constraint.kind": "circle", "constraint.center": [0.3, 0.2], "constraint.radius": 1.0,
             "constraint.side": "inside"}
-    assert Geometry.from_meta(meta) == geo
+    assert Geometry.from_description(meta) == geo
     with pytest.raises(ValueError, match="constraint.radius"):
-        Geometry.from_meta({"constraint.kind": "circle", "constraint.center": [0.0, 0.0]})
+        Geometry.from_description({"constraint.kind": "circle", "constraint.center": [0.0, 0.0]})
     with pytest.raises(ValueError, match="constraint_params"):
         Geometry(constraint_kind="circle")
     with pytest.raises(ValueError, match="normal_at"):

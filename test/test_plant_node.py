@@ -409,9 +409,11 @@ def test_paper_yaml_says_where_each_value_comes_from():
     values = load_yaml_section(PAPER, "plant")
     assert PLANT_SCHEMA.validate(values)["timing_mode"] == "lockstep"
     lines = PAPER.read_text().splitlines()
-    start = lines.index("/**/plant:") + 1
-    end = next((i for i in range(start, len(lines)) if re.match(r"^[^\s#]", lines[i])), len(lines))
-    params = [ln for ln in lines[start:end] if re.match(r"^\s+\w+:\s*[^\s#]", ln)]  # name: value
+    params = []
+    for section in ("/**:", "/**/plant:"):       # the robot description, then the plant's own
+        start = lines.index(section) + 1
+        end = next((i for i in range(start, len(lines)) if re.match(r"^[^\s#]", lines[i])), len(lines))
+        params += [ln for ln in lines[start:end] if re.match(r"^\s+\w+:\s*[^\s#]", ln)]  # name: value
     assert len(params) == len(values) == 18
     for ln in params:
         assert re.search(r"#\s*(paper §4|ours)", ln), ln

@@ -338,7 +338,7 @@ def synthetic_rundata(n_samples: int):
     from fjr_control.rundata import RunData
 
     meta = {"joint_names": JOINTS, "rotor_joint_names": ROTORS, "link_lengths": [1.0, 1.0],
-            "constraint.normal_angle": 0.0, "constraint.offset": 1.0, "dependent_joints": [1],
+            "constraint.normal_angle": 0.0, "constraint.offset": 1.0, "constraint.dependent_joints": [1],
             "independent_joints": [0], "joint_stiffness": [20.0, 20.0]}
     geo = Geometry()
     rd = RunData(2, 1, n_samples, meta)

@@ -7,9 +7,8 @@ config/three_link.yaml (a three-link arm on the paper's wall, two motion coordin
   this machine (in MEASURED; the same margin as test_closed_loop.py) — stays bounded
   (λ near λd, no torque limit after the start, joints within their start's neighbourhood)
   and keeps the end effector on the surface at round-off;
-* the controller's schema takes the plant's circle parameters (same names, types,
-  defaults, choices) and its law sees the plant's c; a circle run's meta draws (Rerun
-  geometry, figures);
+* the controller's law sees the plant's circle c (one robot description: test_description.py);
+  a circle run's meta draws (Rerun geometry, figures);
 * with ROS (after ``make build``, inside tools/env.sh): the controller node's λ from the
   wrench is the plant's λ along each run, and a lockstep closed loop of the plant and
   controller nodes (real processes) agrees sample by sample with ``run_sampled``.
@@ -26,10 +25,9 @@ import numpy as np
 import pytest
 
 from fjr_control.controller import build_controller, check_force_orientation
-from fjr_control.controller_config import CONTROLLER_SCHEMA
 from fjr_control.sim import load_config, run_sampled
 from fjr_plant.constraint import CircleConstraint
-from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
+from fjr_plant.plant_config import build_plant
 
 from conftest import CONFIG
 
@@ -114,14 +112,6 @@ def test_partition_is_well_conditioned_and_the_force_filter_stable(name):
     assert A1.max() < -0.75 and ratio < {"circle": 1.8, "three_link": 0.65}[name], (A1.min(), A1.max(), ratio)
 
 
-def test_controller_schema_takes_the_plants_constraint_parameters():
-    for name in ("constraint.kind", "constraint.center", "constraint.radius", "constraint.side"):
-        p, c = PLANT_SCHEMA.by_name[name], CONTROLLER_SCHEMA.by_name[name]
-        assert (c.type, c.default, c.choices, c.length, c.min, c.max, c.unit) == \
-               (p.type, p.default, p.choices, p.length, p.min, p.max, p.unit), name
-    assert CONTROLLER_SCHEMA.by_name["constraint.kind"].choices == ("line", "circle")
-
-
 def test_the_law_sees_the_plants_circle():
     pv, cv = load_config(SCENARIOS["circle"])
     plant = build_plant(pv)
@@ -143,7 +133,7 @@ def test_a_circle_run_draws(tmp_path):
            ([1.5, 0.0], 0.5, "outside")
     path = tmp_path / "circle_sampled.npz"
     rd.save(path)
-    geo = Geometry.from_meta(RunData.load(path).meta)
+    geo = Geometry.from_description(RunData.load(path).meta)
     assert geo.constraint_kind == "circle" and tuple(geo.constraint_params) == (1.5, 0.0, 0.5, -1.0)
     rim = geo.surface_points()
     assert np.abs(np.hypot(rim[:, 0] - 1.5, rim[:, 1]) - 0.5).max() < 1e-12
