@@ -46,10 +46,17 @@ class Param:
     min_length: int | None = None
     unit: str = ""
     read_only: bool = True
+    # An input θ of the controller's generated law (fjr_control/layout.py), and how it enters:
+    # 'joint' (n entries, ordinary order, permuted to the paper's), 'link' (n, link order),
+    # 'independent' (k = n − m), 'row' (m), 'scalar' (one number; a bool is 0/1, a string its
+    # index in choices). None: not a law input.
+    law: str | None = None
 
     def __post_init__(self):
         if self.type not in _TYPES:
             raise ValueError(f"bad type {self.type!r} for {self.name}")
+        if self.law not in (None, "joint", "link", "independent", "row", "scalar"):
+            raise ValueError(f"bad law space {self.law!r} for {self.name}")
 
     @property
     def is_array(self) -> bool:
@@ -173,9 +180,9 @@ class Schema:
         return "\n".join(rows)
 
 
-def joint_vector(name, default, desc, unit="", lo=None, hi=None, length="joint_names") -> Param:
+def joint_vector(name, default, desc, unit="", lo=None, hi=None, length="joint_names", law=None) -> Param:
     """A double[] parameter with one entry per joint (by default) and elementwise bounds."""
-    return Param(name, "double[]", default, desc, min=lo, max=hi, length=length, unit=unit)
+    return Param(name, "double[]", default, desc, min=lo, max=hi, length=length, unit=unit, law=law)
 
 
 def flatten(d: dict, prefix: str = "") -> dict:

@@ -28,7 +28,8 @@ from fjr_plant.model import FlexibleJointRobot
 
 from .baselines import build_baseline_function
 from .law import SmoothSlidingModeLaw
-from .layout import LawLayout
+from .controller_config import CONTROLLER_SCHEMA
+from .layout import LAW_INPUTS, LawLayout
 
 __all__ = ["Controller", "SampledController", "build_controller", "check_force_orientation",
            "law_parameters", "nominal_parameters"]
@@ -98,27 +99,20 @@ class Controller:
 
 
 def law_parameters(v: dict, part: Partition) -> dict:
-    perm = part.perm
-    P = lambda name: np.asarray(v[name], float)[perm]  # noqa: E731  ordinary → paper order
-    return dict(
-        psi=P("psi"), beta1=P("beta1"), beta2=P("beta2"), Lambda=v["Lambda"],
-        Lambda_lambda=v["Lambda_lambda"], alpha=v["alpha"],
-        eta1=v["eta1"], eta2=P("eta2"), eta3=P("eta3"), eta4=P("eta4"),
-        dphi_bar=v["dphi_bar"], dN_bar=P("dN_bar"), dw_bar=P("dw_bar"),
-        u=v["u"], v_rho=v["v_rho"], rho_max=v["rho_max"],
-        q2d_offset=v["reference.q2d.offset"], q2d_amp=v["reference.q2d.amplitude"],
-        q2d_omega=v["reference.q2d.omega"], q2d_phase=v["reference.q2d.phase"],
-        lamd_offset=v["reference.lambda_d.offset"], lamd_amp=v["reference.lambda_d.amplitude"],
-        lamd_omega=v["reference.lambda_d.omega"], lamd_phase=v["reference.lambda_d.phase"],
-        blend_T=v["start.blend_time_s"], delta_weighted=1.0 if v["delta_weighted"] else 0.0,
-        nominal_reference=1.0 if v["nominal_acceleration"] == "reference" else 0.0,
-        rigid_kp=v["rigid_kp"], rigid_kd=v["rigid_kd"], rigid_force_kp=v["rigid_force_kp"],
-        rigid_force_ki=v["rigid_force_ki"],
-        rigid_deflection_damping=P("rigid_deflection_damping"), pdpi_kp=v["pdpi_kp"], pdpi_kd=v["pdpi_kd"],
-        pdpi_force_kp=v["pdpi_force_kp"], pdpi_force_ki=v["pdpi_force_ki"], pdpi_rotor_kp=P("pdpi_rotor_kp"),
-        pdpi_rotor_kd=P("pdpi_rotor_kd"),
-        force_filter_omega=[2 * np.pi * v["force_measurement_filter_hz"]] * part.m,
-    )
+    """θ's named values from validated parameters, each under its parameter's name
+    (layout.LAW_INPUTS): 'joint' vectors permuted from joint order to the paper's, a bool
+    as 0/1, a choice as its index (nominal_acceleration: model 0, reference 1)."""
+    out = {}
+    for name, space in LAW_INPUTS:
+        value = v[name]
+        if isinstance(value, bool):
+            value = 1.0 if value else 0.0
+        elif isinstance(value, str):
+            value = float(CONTROLLER_SCHEMA.by_name[name].choices.index(value))
+        elif space == "joint":
+            value = np.asarray(value, float)[part.perm]
+        out[name] = value
+    return out
 
 
 def nominal_parameters(v: dict, robot: FlexibleJointRobot) -> np.ndarray:

@@ -1,10 +1,12 @@
 """The controller's parameter schema (CONTROLLER_SCHEMA): every parameter once, with its checks.
 
-Joint-space gains are given per joint in **ordinary** order (matching
-``joint_names``) and mapped to the paper's (dependent, independent) order by
-``fjr_control.controller.law_parameters``.
-The paper's ``β1 = diag(30, 35)`` is in its order (q1 = elbow, q2 = shoulder), so it
-is ``beta1: [35.0, 30.0]`` for joints [shoulder, elbow].
+The robot description comes first (fjr_plant/description.py, shared with plant and
+recorder), then the controller's estimates, gains, references, limits and node settings.
+A parameter tagged ``law=`` is an input of the generated law under its own name (θ,
+fjr_control/layout.py). Joint-space gains are given per joint in **ordinary** order
+(matching ``joint_names``) and permuted to the paper's (dependent, independent) order on
+the way in: the paper's ``β1 = diag(30, 35)`` (q1 = elbow, q2 = shoulder) is
+``beta1: [35.0, 30.0]`` for joints [shoulder, elbow].
 """
 
 from __future__ import annotations
@@ -28,23 +30,15 @@ _vec = joint_vector
 
 
 def _check(v: dict) -> None:
+    """The law inputs' lengths by their space (Param.law): k per independent joint, m per row
+    (the joint-space ones are checked by their length="joint_names")."""
     n = len(v["joint_names"])
     m = make_constraint(v["constraint.kind"]).m
-    k = n - m
-    for name in ("Lambda", "reference.q2d.offset", "reference.q2d.amplitude", "reference.q2d.omega",
-                 "reference.q2d.phase"):
-        if len(v[name]) != k:
-            raise ParameterError(f"parameter '{name}': needs {k} entries (one per independent joint)")
-    for name in ("rigid_kp", "rigid_kd", "pdpi_kp", "pdpi_kd"):
-        if len(v[name]) != k:
-            raise ParameterError(f"parameter '{name}': needs {k} entries (one per independent joint)")
-    for name in ("rigid_force_kp", "rigid_force_ki", "pdpi_force_kp", "pdpi_force_ki"):
-        if len(v[name]) != m:
-            raise ParameterError(f"parameter '{name}': needs {m} entries (one per constraint row)")
-    for name in ("Lambda_lambda", "alpha", "reference.lambda_d.offset", "reference.lambda_d.amplitude",
-                 "reference.lambda_d.omega", "reference.lambda_d.phase"):
-        if len(v[name]) != m:
-            raise ParameterError(f"parameter '{name}': needs {m} entries (one per constraint row)")
+    size = {"independent": (n - m, "independent joint"), "row": (m, "constraint row")}
+    for name in _LAW_SIZED:
+        want, what = size[CONTROLLER_SCHEMA.by_name[name].law]
+        if len(v[name]) != want:
+            raise ParameterError(f"parameter '{name}': needs {want} entries (one per {what})")
     if v["u"] > v["rho_max"]:
         raise ParameterError(f"parameter 'rho_max': {v['rho_max']} is below u = {v['u']}")
 
@@ -57,44 +51,44 @@ CONTROLLER_SCHEMA = Schema("controller", [
     _vec("joint_stiffness", [20.0, 20.0], "Nominal K (z1 = K q_m, B = K q).", "N·m/rad", 1e-3, 1e7),
     _vec("rotor_inertia", [0.5, 0.5], "Nominal J_m0.", "kg·m²", 1e-6, 1e4),
     # gains (paper §4 values as defaults, in ordinary joint order)
-    _vec("psi", [20.0, 20.0], "ψ = diag, step 1 (paper 20 I).", "", 0.0, 1e6),
+    _vec("psi", [20.0, 20.0], "ψ = diag, step 1 (paper 20 I).", "", 0.0, 1e6, law="joint"),
     _vec("beta1", [35.0, 30.0], "β1, step 2 (paper diag(30, 35) in its (elbow, shoulder) order).", "",
-         0.0, 1e6),
-    _vec("beta2", [5.0, 5.0], "β2, step 3 (paper 5 I).", "", 0.0, 1e6),
-    Param("Lambda", "double[]", [20.0], "Λ per independent joint (paper 20).", min=0.0, max=1e6),
+         0.0, 1e6, law="joint"),
+    _vec("beta2", [5.0, 5.0], "β2, step 3 (paper 5 I).", "", 0.0, 1e6, law="joint"),
+    Param("Lambda", "double[]", [20.0], "Λ per independent joint (paper 20).", min=0.0, max=1e6, law="independent"),
     Param("Lambda_lambda", "double[]", [2.0], "Λ_λ per constraint row (paper: open; study: 2 — larger "
-          "makes the 1 kHz loop ring; the family's choices: config/*.yaml, bench/results/tuning.json).", min=-1e6, max=1e6),
+          "makes the 1 kHz loop ring; the family's choices: config/*.yaml, bench/results/tuning.json).", min=-1e6, max=1e6, law="row"),
     Param("alpha", "double[]", [2.0], "α, force filter pole, per row (paper: open; study: 2).", min=0.0, max=1e6,
-          unit="1/s"),
+          unit="1/s", law="row"),
     Param("force_filter_orientation", "string", "as_given",
           "'as_given': Λ_λ as written; 'auto': sign of Λ_λ set at start so that A1 Λ_λ < 0 (the force "
           "filter pushes into the surface; see step1.py). With 'as_given' a wrong sign stops start-up.",
           choices=("as_given", "auto")),
-    _vec("eta1", [1e-3, 1e-3], "η1 per link mass (paper 0.001).", "", 0.0, 1e6),
-    _vec("eta2", [1e-3, 1e-3], "η2 per joint.", "", 0.0, 1e6),
-    _vec("eta3", [1e-3, 1e-3], "η3 per joint.", "", 0.0, 1e6),
-    _vec("eta4", [1e-3, 1e-3], "η4 per joint.", "", 0.0, 1e6),
-    _vec("dphi_bar", [0.3, 0.3], "Δφ̄ ≥ |Δφ| per link mass (paper: open).", "kg", 0.0, 1e6),
-    _vec("dN_bar", [1.0, 1.0], "ΔN̄ per joint (paper: open).", "", 0.0, 1e9),
-    _vec("dw_bar", [1.0, 1.0], "Δw̄ per joint (paper: open).", "", 0.0, 1e9),
-    Param("u", "double", 1.0, "ρ(t) = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u)): u (paper: open).", min=0.0, max=1e6),
+    _vec("eta1", [1e-3, 1e-3], "η1 per link mass (paper 0.001).", "", 0.0, 1e6, law="link"),
+    _vec("eta2", [1e-3, 1e-3], "η2 per joint.", "", 0.0, 1e6, law="joint"),
+    _vec("eta3", [1e-3, 1e-3], "η3 per joint.", "", 0.0, 1e6, law="joint"),
+    _vec("eta4", [1e-3, 1e-3], "η4 per joint.", "", 0.0, 1e6, law="joint"),
+    _vec("dphi_bar", [0.3, 0.3], "Δφ̄ ≥ |Δφ| per link mass (paper: open).", "kg", 0.0, 1e6, law="link"),
+    _vec("dN_bar", [1.0, 1.0], "ΔN̄ per joint (paper: open).", "", 0.0, 1e9, law="joint"),
+    _vec("dw_bar", [1.0, 1.0], "Δw̄ per joint (paper: open).", "", 0.0, 1e9, law="joint"),
+    Param("u", "double", 1.0, "ρ(t) = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u)): u (paper: open).", min=0.0, max=1e6, law="scalar"),
     Param("v_rho", "double", 2.0, "v_ρ, the initial slope of ρ (paper: open; ours: 2 — a fast ramp (20) raises ρ "
-          "during the start transient and diverged with estimates 0.8 or one period of delay).", min=0.0, max=1e6, unit="1/s"),
+          "during the start transient and diverged with estimates 0.8 or one period of delay).", min=0.0, max=1e6, unit="1/s", law="scalar"),
     Param("rho_max", "double", 5.0, "Smooth cap on ρ (ours; paper: uncapped; study: 5 — above ~20 the 1 kHz "
-          "torque chatters or diverges).", min=0.0, max=1e12),
+          "torque chatters or diverges).", min=0.0, max=1e12, law="scalar"),
     Param("nominal_acceleration", "string", "model",
           "q̈2 in the nominal vector field f0 of N0, w0: 'model' = reduced dynamics (6) with φ0 (paper); "
-          "'reference' = q̈2d + Λ ė_p (ours; step2.py).", choices=("model", "reference")),
+          "'reference' = q̈2d + Λ ė_p (ours; step2.py).", choices=("model", "reference"), law="scalar"),
     Param("force_measurement_filter_hz", "double", 0.0, "Force measurement filter (ours; step1.py): the law "
           "uses λ through three first-order lags at this cutoff, their dynamics exact in N0 and w0 (X gains "
           "3 states per row); 0 = off, the measured λ as the paper. For force-sensor noise.", min=0.0, max=1e4,
-          unit="Hz"),
+          unit="Hz", law="scalar"),
     Param("angle_observer_hz", "double", 0.0, "Angle observer (ours; SampledController._observe): the law gets "
           "q̂, q̂_m that integrate the measured velocities and follow the measured angles at this bandwidth; "
           "0 = off, the measured angles as the paper. For encoder noise; sampled loop only (the continuous "
           "mode has exact measurements).", min=0.0, max=1e4, unit="Hz"),
     Param("delta_weighted", "bool", False, "δ's tanh argument: false = E^T z̃2 (paper), true = "
-          "E^T J_m0 K⁻¹ z̃2 (control_law.md §4)."),
+          "E^T J_m0 K⁻¹ z̃2 (control_law.md §4).", law="scalar"),
     # controller kind and the baselines' gains (fjr_control/baselines.py; issue #9)
     Param("kind", "string", "smooth_sliding_mode",
           "Controller: 'smooth_sliding_mode' = the paper's three-step law (law.py; its robust terms off is "
@@ -105,39 +99,39 @@ CONTROLLER_SCHEMA = Schema("controller", [
           "∫λ̃ in the force filter's slot (α = 0, Λ_λ = 1 for them; alpha and Lambda_lambda are unused).",
           choices=("smooth_sliding_mode", "rigid_computed_torque", "pd_pi")),
     Param("rigid_kp", "double[]", [3.1], "rigid_computed_torque: q̈2 = q̈2d + kd ė_p + kp e_p, kp per "
-          "independent joint.", min=0.0, max=1e6, unit="1/s²"),
+          "independent joint.", min=0.0, max=1e6, unit="1/s²", law="independent"),
     Param("rigid_kd", "double[]", [3.29], "rigid_computed_torque: kd per independent joint.", min=0.0, max=1e6,
-          unit="1/s"),
+          unit="1/s", law="independent"),
     Param("rigid_force_kp", "double[]", [0.273], "rigid_computed_torque: λ_c = λd + kp λ̃ + ki ∫λ̃, kp per "
-          "constraint row.", min=0.0, max=1e6),
+          "constraint row.", min=0.0, max=1e6, law="row"),
     Param("rigid_force_ki", "double[]", [0.214], "rigid_computed_torque: ki per constraint row.", min=0.0,
-          max=1e6, unit="1/s"),
+          max=1e6, unit="1/s", law="row"),
     _vec("rigid_deflection_damping", [5.5, 5.5], "rigid_computed_torque: −d (q̇_m − q̇), zero on stiff joints "
-         "(0 = the pure rigid law).", "N·m·s/rad", 0.0, 1e6),
+         "(0 = the pure rigid law).", "N·m·s/rad", 0.0, 1e6, law="joint"),
     Param("pdpi_kp", "double[]", [83.5], "pd_pi: J^T τ_link ∋ kp e_p + kd ė_p, kp per independent joint.",
-          min=0.0, max=1e6, unit="N·m/rad"),
+          min=0.0, max=1e6, unit="N·m/rad", law="independent"),
     Param("pdpi_kd", "double[]", [6.57], "pd_pi: kd per independent joint.", min=0.0, max=1e6,
-          unit="N·m·s/rad"),
+          unit="N·m·s/rad", law="independent"),
     Param("pdpi_force_kp", "double[]", [0.0863], "pd_pi: λ_c = λd + kp λ̃ + ki ∫λ̃, kp per constraint row.",
-          min=0.0, max=1e6),
-    Param("pdpi_force_ki", "double[]", [1.61], "pd_pi: ki per constraint row.", min=0.0, max=1e6, unit="1/s"),
+          min=0.0, max=1e6, law="row"),
+    Param("pdpi_force_ki", "double[]", [1.61], "pd_pi: ki per constraint row.", min=0.0, max=1e6, unit="1/s", law="row"),
     _vec("pdpi_rotor_kp", [244.0, 244.0], "pd_pi: inner loop kr (θ_d − q_m), θ_d = q + K⁻¹ τ_link.", "N·m/rad",
-         0.0, 1e6),
-    _vec("pdpi_rotor_kd", [4.86, 4.86], "pd_pi: rotor-side damping −dr q̇_m.", "N·m·s/rad", 0.0, 1e6),
+         0.0, 1e6, law="joint"),
+    _vec("pdpi_rotor_kd", [4.86, 4.86], "pd_pi: rotor-side damping −dr q̇_m.", "N·m·s/rad", 0.0, 1e6, law="joint"),
     # references
     Param("reference.q2d.offset", "double[]", [math.pi / 4], "q2d = offset + amplitude sin(omega t + phase).",
-          min=-10.0, max=10.0, unit="rad"),
-    Param("reference.q2d.amplitude", "double[]", [math.pi / 24], "", min=-10.0, max=10.0, unit="rad"),
-    Param("reference.q2d.omega", "double[]", [math.pi], "", min=0.0, max=1e3, unit="rad/s"),
-    Param("reference.q2d.phase", "double[]", [0.0], "", min=-10.0, max=10.0, unit="rad"),
+          min=-10.0, max=10.0, unit="rad", law="independent"),
+    Param("reference.q2d.amplitude", "double[]", [math.pi / 24], "", min=-10.0, max=10.0, unit="rad", law="independent"),
+    Param("reference.q2d.omega", "double[]", [math.pi], "", min=0.0, max=1e3, unit="rad/s", law="independent"),
+    Param("reference.q2d.phase", "double[]", [0.0], "", min=-10.0, max=10.0, unit="rad", law="independent"),
     Param("reference.lambda_d.offset", "double[]", [5.0], "λd = offset + amplitude sin(omega t + phase).",
-          min=-1e4, max=1e4, unit="N"),
-    Param("reference.lambda_d.amplitude", "double[]", [1.0], "", min=-1e4, max=1e4, unit="N"),
-    Param("reference.lambda_d.omega", "double[]", [math.pi], "", min=0.0, max=1e3, unit="rad/s"),
-    Param("reference.lambda_d.phase", "double[]", [0.0], "", min=-10.0, max=10.0, unit="rad"),
+          min=-1e4, max=1e4, unit="N", law="row"),
+    Param("reference.lambda_d.amplitude", "double[]", [1.0], "", min=-1e4, max=1e4, unit="N", law="row"),
+    Param("reference.lambda_d.omega", "double[]", [math.pi], "", min=0.0, max=1e3, unit="rad/s", law="row"),
+    Param("reference.lambda_d.phase", "double[]", [0.0], "", min=-10.0, max=10.0, unit="rad", law="row"),
     # sane start and limits (ours)
     Param("start.blend_time_s", "double", 0.0, "Start blend of the references from the measured state "
-          "(reference.py); 0 = the paper's step.", min=0.0, max=100.0, unit="s"),
+          "(reference.py); 0 = the paper's step.", min=0.0, max=100.0, unit="s", law="scalar"),
     _vec("torque_limit", [1e9, 1e9], "|τ_i| ≤ limit (saturation after the law).", "N·m", 0.0, 1e12),
     _vec("torque_rate_limit", [0.0, 0.0], "|τ̇_i| ≤ limit between samples; 0 = off.", "N·m/s", 0.0, 1e12),
     # node
@@ -180,6 +174,8 @@ CONTROLLER_SCHEMA = Schema("controller", [
           "this (stamp difference); else it is refused as missing force.", min=0.0, max=10.0, unit="s"),
 ], checks=[check_robot_description, _check])
 
+
+_LAW_SIZED = tuple(p.name for p in CONTROLLER_SCHEMA.params if p.law in ("independent", "row"))
 
 #: Parameters that may be changed on a running controller (``ros2 param set``, rqt_reconfigure):
 #: gains, bounds, estimates, references and limits — what the generated law takes as inputs θ

@@ -590,7 +590,7 @@ class ControllerNode(ManagedLoopNode):
         re-start, +0.2 rad converges to 1.8e-3 rad within 3 s). Gains change in place."""
         ctrl = self.ctrl
         th = ctrl.layout.unpack(ctrl.law.theta)
-        keep = {"Lambda_lambda", "alpha", "blend_T", "q2_0", "q2dot_0", "lam_0", "z1_off", "z2_off"}
+        keep = {"Lambda_lambda", "alpha", "start.blend_time_s", *ctrl.layout.START_FIELDS}
         for key, value in law_parameters(v, ctrl.partition).items():
             if key in th and key not in keep:
                 th[key] = value

@@ -34,7 +34,7 @@ from fjr_plant.constraint import Partition
 from fjr_plant.model import FlexibleJointRobot
 
 from .layout import LawLayout
-from .reduced import PaperFrame, Variables
+from .reduced import PaperFrame, Variables, force_filter_omega
 from .step1 import step1
 from .step2 import step2
 from .step3 import step3
@@ -120,7 +120,7 @@ class SmoothSlidingModeLaw:
         self._alpha = th["alpha"].copy()
         self._Lambda_lambda = th["Lambda_lambda"].copy()
         self._filter_h = None                     # advance_filter's coefficients for this h
-        self._omega_f = th["force_filter_omega"].copy()
+        self._omega_f = np.full(self.m, float(force_filter_omega(th)[0]))
         self._zeta_h = None                       # advance_zeta's matrices for this h
 
     def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float, zeta=None) -> dict:

@@ -28,6 +28,8 @@ Lie derivatives:
 
 from __future__ import annotations
 
+import math
+
 import casadi as cs
 
 from fjr_plant.constraint import Partition
@@ -36,6 +38,11 @@ from fjr_plant.model import FlexibleJointRobot
 __all__ = ["PaperFrame", "Variables", "FORCE_FILTER_ORDER", "force_filter_rhs"]
 
 FORCE_FILTER_ORDER = 3
+
+
+def force_filter_omega(th):
+    """ω = 2π f_c of the force measurement filter from θ's force_measurement_filter_hz (0: off)."""
+    return 2 * math.pi * th["force_measurement_filter_hz"]
 
 
 def force_filter_rhs(omega, lam, zeta, m: int):

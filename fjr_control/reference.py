@@ -46,16 +46,16 @@ def blend_weight(t, T):
 
 def references(t, th):
     """(q2d_b, λd_b) at time t from the law parameters th (dict of SX slices)."""
-    def sine(prefix, tt):
-        return th[prefix + "_offset"] + th[prefix + "_amp"] * cs.sin(th[prefix + "_omega"] * tt
-                                                                    + th[prefix + "_phase"])
+    def sine(ref, tt):      # reference.<ref>.{offset, amplitude, omega, phase}
+        r = f"reference.{ref}."
+        return th[r + "offset"] + th[r + "amplitude"] * cs.sin(th[r + "omega"] * tt + th[r + "phase"])
     q2d = sine("q2d", t)
-    lamd = sine("lamd", t)
+    lamd = sine("lambda_d", t)
     # derivative of the task reference at t = 0, for the velocity part of the blend
-    q2d_dot0 = th["q2d_amp"] * th["q2d_omega"] * cs.cos(th["q2d_phase"])
-    b = blend_weight(t, th["blend_T"])
+    q2d_dot0 = th["reference.q2d.amplitude"] * th["reference.q2d.omega"] * cs.cos(th["reference.q2d.phase"])
+    b = blend_weight(t, th["start.blend_time_s"])
     d0 = th["q2_0"] - sine("q2d", 0)
     dv0 = th["q2dot_0"] - q2d_dot0
     q2d_b = q2d + b * (d0 + dv0 * t)
-    lamd_b = lamd + b * (th["lam_0"] - sine("lamd", 0))
+    lamd_b = lamd + b * (th["lam_0"] - sine("lambda_d", 0))
     return q2d_b, lamd_b

@@ -40,7 +40,7 @@ from fjr_plant.simulator import build_ode, build_outputs, build_projection
 from .controller import Controller, SampledController, build_controller, check_force_orientation
 from .controller_config import CONTROLLER_SCHEMA
 from .law import OUTPUT_NAMES
-from .reduced import force_filter_rhs
+from .reduced import force_filter_omega, force_filter_rhs
 from .rundata import RunData, summary
 
 __all__ = ["load_config", "run_sampled", "run_continuous", "main"]
@@ -185,7 +185,7 @@ def build_closed_loop(plant: Plant, ctrl: Controller, substeps: int) -> cs.Funct
     e_lam_dot = law_out[OUTPUT_NAMES.index("e_lam_dot")]
     parts = [ode(x, t, tau, dist, p)[0], e_lam_dot]
     if nz:
-        parts.append(force_filter_rhs(ctrl.layout.unpack(theta)["force_filter_omega"], lam, zeta, m))
+        parts.append(force_filter_rhs(force_filter_omega(ctrl.layout.unpack(theta)), lam, zeta, m))
     rhs = cs.Function("fjr_cl_rhs", [xc, t, dist, p, theta, p0, lim], [cs.vertcat(*parts)])
     names = ("dist", "p", "theta", "p0", "lim")
     args = (dist, p, theta, p0, lim)

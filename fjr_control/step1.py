@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import casadi as cs
 
-from .reduced import FORCE_FILTER_ORDER, PaperFrame
+from .reduced import FORCE_FILTER_ORDER, PaperFrame, force_filter_omega
 from .reference import blend_weight, references
 
 __all__ = ["Step1", "step1"]
@@ -81,11 +81,11 @@ class Step1:
 def filtered_sine_shift(t, th):
     """F(λd) − λd for the sine of λd, F the force measurement filter (steady state, closed form):
     F(jω) = (1 + jω/ω_f)^−r, so the sine's amplitude becomes |F| a and its phase φ + ∠F."""
-    w = th["lamd_omega"] / cs.fmax(th["force_filter_omega"], 1e-12)
+    w = th["reference.lambda_d.omega"] / cs.fmax(force_filter_omega(th), 1e-12)
     gain = (1 + w ** 2) ** (-FORCE_FILTER_ORDER / 2)
     lag = -FORCE_FILTER_ORDER * cs.atan(w)
-    arg = th["lamd_omega"] * t + th["lamd_phase"]
-    return th["lamd_amp"] * (gain * cs.sin(arg + lag) - cs.sin(arg))
+    arg = th["reference.lambda_d.omega"] * t + th["reference.lambda_d.phase"]
+    return th["reference.lambda_d.amplitude"] * (gain * cs.sin(arg + lag) - cs.sin(arg))
 
 
 def step1(F: PaperFrame, th: dict) -> Step1:
@@ -113,6 +113,6 @@ def step1(F: PaperFrame, th: dict) -> Step1:
     phi1 = (th["dphi_bar"] + th["eta1"]) * cs.tanh(rho * xi)
     phi0 = F.robot.unpack(F.p0)["masses"]
     z1d = Y @ (phi0 + phi1) + F.B - F.A.T @ lam + F.Tinv_T() @ (th["psi"] * s)
-    z1d = z1d - blend_weight(t, th["blend_T"]) * th["z1_off"]   # start blend (reference.py; ours)
+    z1d = z1d - blend_weight(t, th["start.blend_time_s"]) * th["z1_off"]   # start blend (reference.py; ours)
     return Step1(q2d, q2d_dot, lamd, e_p, e_p_dot, lam_tilde, e_lam_dot, q_r, q_r_dot, s, rho, Y, xi,
                  phi1, z1d)

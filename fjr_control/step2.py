@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import casadi as cs
 
-from .reduced import PaperFrame, force_filter_rhs
+from .reduced import PaperFrame, force_filter_omega, force_filter_rhs
 from .reference import blend_weight
 from .step1 import Step1
 
@@ -36,7 +36,7 @@ def nominal_field(F: PaperFrame, s1: Step1, th: dict):
     """
     X = F.X
     n, m = X.n, X.m
-    w = th["nominal_reference"]
+    w = th["nominal_acceleration"]                 # the choice's index: 0 model, 1 reference
     q2ddot = (1 - w) * F.q2ddot_nominal() + w * s1.q_r_dot[m:]
     parts = [F.qdot,                               # q̇ = J q̇2 (ordinary order)
              q2ddot,                               # q̈2 (see above)
@@ -45,7 +45,7 @@ def nominal_field(F: PaperFrame, s1: Step1, th: dict):
              cs.SX.zeros(m),                       # λ̇ = 0: unknown, in ΔN / Δw
              s1.e_lam_dot]                         # force filter
     if X.zeta is not None:                         # force measurement filter (step1.py): exact
-        parts.append(force_filter_rhs(th["force_filter_omega"], X.lam, X.zeta, m))
+        parts.append(force_filter_rhs(force_filter_omega(th), X.lam, X.zeta, m))
     return cs.vertcat(*parts)
 
 
@@ -67,5 +67,5 @@ def step2(F: PaperFrame, s1: Step1, th: dict) -> Step2:
     z1_tilde = s1.z1d - F.z1
     N0 = lie_derivative(s1.z1d, F, f0)
     z2d = N0 + th["beta1"] * z1_tilde + F.T @ s1.s + (th["dN_bar"] + th["eta2"]) * cs.tanh(s1.rho * z1_tilde)
-    z2d = z2d - blend_weight(F.X.t, th["blend_T"]) * th["z2_off"]  # start blend (reference.py; ours)
+    z2d = z2d - blend_weight(F.X.t, th["start.blend_time_s"]) * th["z2_off"]  # start blend (reference.py; ours)
     return Step2(f0, z1_tilde, N0, z2d)

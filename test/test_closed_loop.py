@@ -116,7 +116,7 @@ def along_run(rd, pv, cv):
     from fjr_control.reference import blend_weight
     names = ("z1d", "z2d", "N0", "w0", "xi", "phi1", "T", "s", "z1t", "z2t", "rho", "delta", "E", "Mbar", "V3", "b")
     exprs = (s1.z1d, s2.z2d, s2.N0, s3.w0, s1.xi, s1.phi1, cs.vec(F.T), s1.s, s2.z1_tilde, s3.z2_tilde,
-             s1.rho, s3.delta, s3.E, cs.vec(F.T.T @ F.M @ F.T), s3.V3, blend_weight(X.t, th["blend_T"]))
+             s1.rho, s3.delta, s3.E, cs.vec(F.T.T @ F.M @ F.T), s3.V3, blend_weight(X.t, th["start.blend_time_s"]))
     f = cs.Function("along", [X.X, X.t, theta, p0], [cs.densify(cs.SX(e)) for e in exprs])
     npts = len(rd["t"])
     outs = f.map(npts)(Xs.T, rd["t"][None, :], np.repeat(law.theta[:, None], npts, 1),

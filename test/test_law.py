@@ -52,7 +52,7 @@ PM = PART.P                       # q_paper = PM q
 N, M_ROWS, K_IND = 2, 1, 1
 LAYOUT = LawLayout(N, M_ROWS)
 # optional field (f0's q̈2 from the reference instead of the model, step2.py); absent: model only
-HAS_NOMREF = "nominal_reference" in LAYOUT.slices()
+HAS_NOMREF = "nominal_acceleration" in LAYOUT.slices()
 NOMREF = [0.0, 1.0] if HAS_NOMREF else [0.0]
 
 # 8th-order central first-derivative stencil on t0 + h·(−4 … 4)
@@ -149,9 +149,9 @@ def random_theta(rng, *, rho_max=100.0, blend_T=1.0, delta_weighted=0.0, nominal
                         "dphi_bar", "dN_bar", "dw_bar", "u", "v_rho")}
     base.update(scaled)
     base["Lambda_lambda"] = -np.abs(base["Lambda_lambda"]) * rng.uniform(0.5, 2.0)
-    base.update(rho_max=rho_max, blend_T=blend_T, delta_weighted=delta_weighted)
+    base.update({"rho_max": rho_max, "start.blend_time_s": blend_T, "delta_weighted": delta_weighted})
     if HAS_NOMREF:
-        base["nominal_reference"] = nominal_reference
+        base["nominal_acceleration"] = nominal_reference
     start = dict(q2_0=rng.uniform(0.3, 0.7, K_IND), q2dot_0=rng.uniform(-0.5, 0.5, K_IND),
                  lam_0=rng.uniform(3, 7, M_ROWS), z1_off=rng.uniform(-4, 4, N), z2_off=rng.uniform(-40, 40, N))
     return LAYOUT.pack(**base, **{k: v for k, v in start.items() if k in LAYOUT.slices()})
@@ -190,8 +190,8 @@ def test_N0_w0_match_finite_differences_along_nominal_flow(nominal_reference):
     theta, p0, samples, blend_T = closed_loop_samples()
     theta = theta.copy()
     check_V3 = True
-    if HAS_NOMREF and theta[LAYOUT.slices()["nominal_reference"]][0] != nominal_reference:
-        theta[LAYOUT.slices()["nominal_reference"]] = nominal_reference
+    if HAS_NOMREF and theta[LAYOUT.slices()["nominal_acceleration"]][0] != nominal_reference:
+        theta[LAYOUT.slices()["nominal_acceleration"]] = nominal_reference
         check_V3 = False          # the run used the other f0; V3 depends on it through z̃2
     ev = evaluators()
     g = graph()
@@ -272,7 +272,7 @@ def test_w0_equals_term_by_term_formula(capped, nominal_reference):
         assert_allclose(Pdiag, 1 / np.cosh(np.clip(rho * z1t, -300, 300)) ** 2, rtol=1e-12, atol=1e-15)
         E_ref = rho * bnd * P + np.diag(th["beta1"])
         assert_allclose(E, np.diag(E_ref), rtol=1e-14)          # s3.E holds diag(E)
-        b_dot = np_blend(t, th["blend_T"][0])[1]
+        b_dot = np_blend(t, th["start.blend_time_s"][0])[1]
         w0_ref = (LN0 + T @ s_dot0 + Tdot @ s + rho_dot * bnd * (P @ z1t) + E_ref @ (N0 - z1dot)
                   - b_dot * blend_offsets(th)[1])
         e = rel_err(w0, w0_ref)
@@ -331,17 +331,17 @@ def np_blend(t, Tb):
 
 def np_references(t, th):
     """q2d, q̇2d, q̈2d, λd with the C⁴ start blend, written out (reference.py's doc)."""
-    o, a, w, ph = th["q2d_offset"], th["q2d_amp"], th["q2d_omega"], th["q2d_phase"]
+    o, a, w, ph = (th[f"reference.q2d.{f}"] for f in ("offset", "amplitude", "omega", "phase"))
     q2d = o + a * np.sin(w * t + ph)
     q2d1 = a * w * np.cos(w * t + ph)
     q2d2 = -a * w ** 2 * np.sin(w * t + ph)
-    lamd = th["lamd_offset"] + th["lamd_amp"] * np.sin(th["lamd_omega"] * t + th["lamd_phase"])
-    b, b1, b2 = np_blend(t, th["blend_T"][0])
+    lamd = th["reference.lambda_d.offset"] + th["reference.lambda_d.amplitude"] * np.sin(th["reference.lambda_d.omega"] * t + th["reference.lambda_d.phase"])
+    b, b1, b2 = np_blend(t, th["start.blend_time_s"][0])
     d0 = th["q2_0"] - (o + a * np.sin(ph))
     dv0 = th["q2dot_0"] - a * w * np.cos(ph)
     q2d, q2d1, q2d2 = (q2d + b * (d0 + dv0 * t), q2d1 + b1 * (d0 + dv0 * t) + b * dv0,
                        q2d2 + b2 * (d0 + dv0 * t) + 2 * b1 * dv0)
-    lam_task0 = th["lamd_offset"] + th["lamd_amp"] * np.sin(th["lamd_phase"])
+    lam_task0 = th["reference.lambda_d.offset"] + th["reference.lambda_d.amplitude"] * np.sin(th["reference.lambda_d.phase"])
     lamd = lamd + b * (th["lam_0"] - lam_task0)
     return q2d, q2d1, q2d2, lamd
 
@@ -379,7 +379,7 @@ def np_law(x, t, theta, p0, N0, w0):
     TinvT = np.linalg.inv(fr.T.T)
     B = K * q_p
     z1d = (M @ a + C @ v + G) + Y @ phi1 + B - fr.A.T @ lam + TinvT @ (th["psi"] * s)
-    b = np_blend(t, th["blend_T"][0])[0]
+    b = np_blend(t, th["start.blend_time_s"][0])[0]
     z1_off, z2_off = blend_offsets(th)
     z1d = z1d - b * z1_off                       # error blend (reference.py; ours)
     # step 2 (eq. 14)
@@ -565,3 +565,26 @@ def test_parameters_are_inputs_and_compiled_matches_vm():
     print(f"\ngenerated C vs CasADi VM: worst rel. diff {worst_vm:.1e}")
     with pytest.raises(ValueError):
         law.set_parameters(theta[:-1], p0)
+
+
+def test_every_law_input_is_a_parameter_under_its_own_name():
+    """θ's fields are the controller parameters tagged ``law`` (their own names, no renames)
+    and the start's own fields; law_parameters maps each value by its space only."""
+    from fjr_control.layout import LAW_INPUTS
+    v = CONTROLLER_SCHEMA.validate({"delta_weighted": True, "nominal_acceleration": "reference",
+                                    "psi": [11.0, 22.0], "eta1": [1.0, 2.0]})
+    assert set(LAYOUT.slices()) == {name for name, _ in LAW_INPUTS} | set(LAYOUT.START_FIELDS)
+    th = LAYOUT.unpack(LAYOUT.pack(**law_parameters(v, PART)))
+    for name, space in LAW_INPUTS:
+        p = CONTROLLER_SCHEMA.by_name[name]
+        assert p.law == space
+        want = v[name]
+        if p.type == "bool":
+            want = [1.0 if want else 0.0]
+        elif p.type == "string":
+            want = [float(p.choices.index(want))]
+        elif space == "joint":
+            want = np.asarray(want)[PART.perm]
+        np.testing.assert_array_equal(th[name], np.atleast_1d(want), err_msg=name)
+    assert list(th["psi"]) == [22.0, 11.0] and list(th["eta1"]) == [1.0, 2.0]   # paper order; link order
+    assert th["nominal_acceleration"][0] == 1.0 and th["delta_weighted"][0] == 1.0

@@ -157,7 +157,7 @@ def test_force_filter_keeps_the_measured_force_out_of_tau():
         Jx = np.array(J(x + rng.normal(0, 0.01, x.size), 2.3))
         assert np.all(Jx[:, i_lam] == 0.0)
         assert np.linalg.norm(Jx[:, i_z]) > 1e-3          # ζ1 (first block of ζ) does reach τ
-    assert law_parameters(cv, ctrl.partition)["force_filter_omega"][0] == pytest.approx(2 * np.pi * 5.0)
+    assert law_parameters(cv, ctrl.partition)["force_measurement_filter_hz"] == 5.0
 
 
 def test_force_filter_advance_is_exact():
