@@ -6,12 +6,20 @@
 * every config file gives it once, in its ``/**`` section: no node section repeats a
   description parameter, and plant, controller and recorder read the same values from it;
 * the recorder, a real process given ``config/circle.yaml``, draws the circle (before, it
-  had no circle parameters and drew the default wall).
+  had no circle parameters and drew the default wall);
+* a new surface is one class: an ellipse defined in a fresh interpreter and added to
+  ``constraint.KINDS`` is a ``constraint.kind`` choice of both schemas, and the plant, the
+  law and the drawing follow it (the closed loop converges on it, σ at round-off).
 """
 
 from __future__ import annotations
 
+import json
+import os
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,3 +107,73 @@ def test_the_recorder_process_draws_the_circle_of_the_file(ros_domain, tmp_path,
             if ch.entity_path == "/arm/surface" and "LineStrips2D:strips" in ch.to_record_batch().schema.names]
     assert len(rims) == 1 and len(rims[0]) > 100, rims
     np.testing.assert_allclose(np.hypot(rims[0][:, 0] - 1.5, rims[0][:, 1]), 0.5, atol=1e-6)   # float32
+
+
+NEW_SHAPE = r'''
+"""A new surface through the whole stack: one class and one KINDS entry (run in a fresh interpreter)."""
+import json, sys
+import numpy as np
+from fjr_common.params import Param
+from fjr_plant import constraint as C
+
+
+class EllipseConstraint(C.Constraint):
+    """σ = s (a/2) (1 − u² − v²), u = (x − c_x)/a, v = (y − c_y)/b: |∂σ/∂x| = 1 at (c_x ∓ a, c_y)."""
+    m = 1
+    param_names = ("center_x", "center_y", "semi_x", "semi_y", "side")
+    kind = "ellipse"
+
+    def sigma(self, x, c):
+        u, v = (x[0] - c[0]) / c[2], (x[1] - c[1]) / c[3]
+        return c[4] * c[2] / 2 * (1 - u * u - v * v)
+
+    @classmethod
+    def parameters(cls):
+        return [Param("constraint.ellipse_center", "double[]", [2.0, 0.0], "Ellipse: center.", length=2, unit="m"),
+                Param("constraint.semi_axes", "double[]", [1.0, 1.5], "Ellipse: semi-axes (x, y).", min=1e-3,
+                      length=2, unit="m")]
+
+    @classmethod
+    def params_from_values(cls, v):
+        return np.array([*v["constraint.ellipse_center"], *v["constraint.semi_axes"], -1.0])   # outside
+
+
+C.KINDS["ellipse"] = EllipseConstraint
+
+from fjr_common.params import load_yaml_section  # noqa: E402
+from fjr_control.controller_config import CONTROLLER_SCHEMA  # noqa: E402
+from fjr_control.rerun_log import Geometry  # noqa: E402
+from fjr_control.sim import run_sampled  # noqa: E402
+from fjr_plant.plant_config import PLANT_SCHEMA  # noqa: E402
+
+config = sys.argv[1]
+shape = {"constraint.kind": "ellipse", "constraint.ellipse_center": [2.0, 0.0], "constraint.semi_axes": [1.0, 1.5]}
+pv = PLANT_SCHEMA.validate({**load_yaml_section(config, "plant"), **shape})
+cv = CONTROLLER_SCHEMA.validate({**load_yaml_section(config, "controller"), **shape})
+rd, summ = run_sampled(pv, cv, float(sys.argv[2]))
+geo = Geometry.from_description(rd.meta)
+t = rd["t"]
+late = t >= t[-1] / 2
+print(json.dumps({"kinds": list(PLANT_SCHEMA.by_name["constraint.kind"].choices),
+                  "e_p": float(np.abs(rd["q2d_task"] - rd["q2"])[late].max()),
+                  "lam": float(np.abs(rd["lamd_task"] - rd["lam"])[late].max()),
+                  "sigma": float(max(abs(geo.sigma(q)) for q in rd["q"][::50])),
+                  "rim": geo.surface_points().tolist()[:3], "n_rim": len(geo.surface_points())}))
+'''
+
+
+def test_a_new_surface_is_one_class(tmp_path):
+    path = tmp_path / "new_shape.py"
+    path.write_text(NEW_SHAPE)
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, str(path), str(CONFIG / "tuned.yaml"), "4"], env=env, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["kinds"] == ["line", "circle", "ellipse"]
+    # [2, 4] s of the tuned law on the ellipse: as on the wall (3.7e-3 rad, 3.0e-2 N over [5, 10] s)
+    assert r["e_p"] < 1e-2 and r["lam"] < 0.1, r
+    assert r["sigma"] < 1e-12, r
+    rim = np.array(r["rim"])                              # traced from σ alone (Surface.trace)
+    assert r["n_rim"] > 50 and np.allclose(((rim[:, 0] - 2.0) / 1.0) ** 2 + (rim[:, 1] / 1.5) ** 2, 1.0, atol=1e-9)
