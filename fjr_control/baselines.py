@@ -1,41 +1,14 @@
 """Baseline controllers a user would pick instead of the paper's law (issue #9 §2).
 
-Each is one CasADi graph with **exactly the law's signature and output names**
-(``law.py``: inputs X = (q, q̇2, q_m, q̇_m, λ, e_λ), t, θ, p0; outputs OUTPUT_NAMES),
-generated to C the same way, so :class:`fjr_control.controller.SampledController`,
-the controller node, ``run_sampled`` and ``run_continuous`` run any of them
-unchanged. Outputs a baseline does not have (s, z̃1, z̃2, ρ, V3, z1d, N0, z2d, w0, φ1,
-δ) are zeros. Both use the same references as the law (reference.py, with the start
-blend) and the nominal model p0 (estimated masses, nominal K, J_m0).
+:func:`build_baseline_function` builds one of :data:`BASELINE_KINDS` as one CasADi graph with
+**exactly the law's signature and output names** (law.py), generated to C the same way, so
+:class:`fjr_control.controller.SampledController`, the controller node, ``run_sampled`` and
+``run_continuous`` run any of them unchanged:
 
-The e_λ slot is the **force-error integral** ∫λ̃ dt: ``e_lam_dot = λ̃``, and
-``build_controller`` sets α = 0, Λ_λ = 1 for these kinds, so ``advance_filter``
-integrates the held λ̃ exactly between samples.
+* ``rigid_computed_torque`` — McClamroch–Wang computed torque on the reduced rigid model;
+* ``pd_pi`` — a cascaded PD position / PI force controller with rotor-side damping.
 
-``rigid_computed_torque`` — McClamroch–Wang computed torque on the reduced rigid
-model, applied through the rotors as if the joints were stiff (q_m = q, so the rotor
-inertia adds to the link inertia: M_r = M + J_m0), in the paper's order:
-
-    v   = q̈2d + kd ė_p + kp e_p                         (position, on the surface)
-    λ_c = λd + kfp λ̃ + kfi ∫λ̃                           (force, normal to it)
-    τ   = M_r (J v + J̇ q̇2) + C J q̇2 + G − A^T λ_c − d (q̇_m − q̇)
-
-On a rigid plant this gives q̈2 = v and λ = λ_c exactly (J^T A^T = 0), and the last
-term vanishes (q̇_m = q̇): it is the one concession to the flexibility, a damping of
-the deflection rate (0 = off; without it the spring mode in the constraint direction,
-which no link-side feedback sees, is undamped and the force loop diverged even with
-K = 2000 N·m/rad and exact masses).
-
-``pd_pi`` — a cascaded PD position / PI force controller with rotor-side damping:
-the outer loop asks for a link torque, the inner loop makes the spring deliver it,
-
-    τ_link = G − A^T λ_c + J (J^T J)⁻¹ (kp e_p + kd ė_p),     λ_c as above
-    θ_d    = q + K⁻¹ τ_link                                   (rotor setpoint)
-    τ      = τ_link + kr (θ_d − q_m) − dr q̇_m
-
-τ_link is the static torque for the force λ_c plus the position PD mapped to the
-joints with the minimum norm; kr (θ_d − q_m) = kr K⁻¹ (τ_link − K(q_m − q)) is a
-spring-torque loop, and −dr q̇_m the rotor-side (collocated) damping.
+Their equations are in :func:`build_baseline_function`'s docstring.
 """
 
 from __future__ import annotations
@@ -66,6 +39,38 @@ def _common(F: PaperFrame, th: dict):
 
 
 def build_baseline_function(robot: FlexibleJointRobot, part: Partition, kind: str) -> cs.Function:
+    """The baseline ``kind`` as a CasADi Function with the law's signature and outputs.
+
+    Inputs X = (q, q̇2, q_m, q̇_m, λ, e_λ), t, θ, p0 and outputs OUTPUT_NAMES, as law.py. Outputs a
+    baseline does not have (s, z̃1, z̃2, ρ, V3, z1d, N0, z2d, w0, φ1, δ) are zeros. Both kinds use
+    the same references as the law (reference.py, with the start blend) and the nominal model p0
+    (estimated masses, nominal K, J_m0). The e_λ slot is the **force-error integral** ∫λ̃ dt:
+    ``e_lam_dot = λ̃``, and ``build_controller`` sets α = 0, Λ_λ = 1 for these kinds, so
+    ``advance_filter`` integrates the held λ̃ exactly between samples.
+
+    ``rigid_computed_torque`` — McClamroch–Wang computed torque on the reduced rigid model,
+    applied through the rotors as if the joints were stiff (q_m = q, so the rotor inertia adds
+    to the link inertia: M_r = M + J_m0), in the paper's order::
+
+        v   = q̈2d + kd ė_p + kp e_p                         (position, on the surface)
+        λ_c = λd + kfp λ̃ + kfi ∫λ̃                           (force, normal to it)
+        τ   = M_r (J v + J̇ q̇2) + C J q̇2 + G − A^T λ_c − d (q̇_m − q̇)
+
+    On a rigid plant this gives q̈2 = v and λ = λ_c exactly (J^T A^T = 0), and the last term
+    vanishes (q̇_m = q̇): it is the one concession to the flexibility, a damping of the
+    deflection rate (0 = off).
+
+    ``pd_pi`` — a cascaded PD position / PI force controller with rotor-side damping: the outer
+    loop asks for a link torque, the inner loop makes the spring deliver it::
+
+        τ_link = G − A^T λ_c + J (J^T J)⁻¹ (kp e_p + kd ė_p),     λ_c as above
+        θ_d    = q + K⁻¹ τ_link                                   (rotor setpoint)
+        τ      = τ_link + kr (θ_d − q_m) − dr q̇_m
+
+    τ_link is the static torque for the force λ_c plus the position PD mapped to the joints
+    with the minimum norm; kr (θ_d − q_m) = kr K⁻¹ (τ_link − K(q_m − q)) is a spring-torque
+    loop, and −dr q̇_m the rotor-side (collocated) damping.
+    """
     from .law import OUTPUT_NAMES
     n, m = robot.n, robot.m
     layout = LawLayout(n, m)
@@ -75,11 +80,13 @@ def build_baseline_function(robot: FlexibleJointRobot, part: Partition, kind: st
     th = layout.unpack(theta)
     F = PaperFrame(robot, part, X, p0)
     q2d, q2d_dot, q2d_ddot, lamd, e_p, e_p_dot, lam_tilde = _common(F, th)
-    e_int = X.e_lam                                              # ∫λ̃ dt (α = 0, Λ_λ = 1)
+    e_int = X.e_lam                              # ∫λ̃ dt (α = 0, Λ_λ = 1 set by build_controller)
     if kind == "rigid_computed_torque":
         v = q2d_ddot + th["rigid_kd"] * e_p_dot + th["rigid_kp"] * e_p
         lam_c = lamd + th["rigid_force_kp"] * lam_tilde + th["rigid_force_ki"] * e_int
-        Mr = F.M + cs.diag(F.Jm0)
+        Mr = F.M + cs.diag(F.Jm0)                # stiff joints: rotor inertia adds to the link's
+        # − d (q̇_m − q̇): without it the spring mode in the constraint direction, which no link-side
+        # feedback sees, is undamped, and the force loop diverged even with K = 2000 N·m/rad and exact masses
         tau_p = Mr @ (F.J @ v + F.Jdot @ X.q2dot) + F.C @ F.qdot_p + F.G - F.A.T @ lam_c \
             - th["rigid_deflection_damping"] * (F.P @ X.qmdot - F.qdot_p)
     elif kind == "pd_pi":

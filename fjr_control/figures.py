@@ -2,20 +2,9 @@
 
     fjr-figures out/paper_sampled.npz -o out/figures
 
-From a :class:`fjr_control.rundata.RunData` file (``.npz``), writes
-
-=========================  ===================================================================
-fig2_joint_position.png    independent joint angle q2 (the shoulder) and the task reference q2d
-fig3_joint_velocity.png    its velocity q̇2 and q̇2d
-fig4_constraint_force.png  constraint force λ and the task reference λd
-fig5_joint_torques.png     the commanded rotor torques τ
-fig_errors.png             e_p = q2d − q2, λ̃ = λd − λ, z̃1, z̃2, and V3 (log scale)
-=========================  ===================================================================
-
-References and errors are the **task** references (the paper's q2d = π(1/4 + sin(πt)/24),
-λd = 5 + sin(πt)), not the start blend, as in ``rundata.summary``; where the law's
-(blended) reference differs it is drawn dotted. Time axis 0–10 s as in the paper
-(``--t-max``). Matplotlib's Agg backend: no display needed.
+:func:`make_figures` writes the five PNGs named in :data:`FIGURES` from a
+:class:`fjr_control.rundata.RunData` file (``.npz``), against the **task** references (not the
+start blend); :func:`main` is the command line. Matplotlib's Agg backend: no display needed.
 """
 
 from __future__ import annotations
@@ -73,7 +62,21 @@ def _blend_differs(a, b) -> bool:
 
 
 def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 120) -> list[Path]:
-    """Write the five PNGs of ``run`` (a RunData or the path of its .npz) into ``out_dir``."""
+    """Write the five PNGs of ``run`` (a RunData or the path of its .npz) into ``out_dir``.
+
+    =========================  ===================================================================
+    fig2_joint_position.png    independent joint angle q2 (the shoulder) and the task reference q2d
+    fig3_joint_velocity.png    its velocity q̇2 and q̇2d
+    fig4_constraint_force.png  constraint force λ and the task reference λd
+    fig5_joint_torques.png     the commanded rotor torques τ
+    fig_errors.png             e_p = q2d − q2, λ̃ = λd − λ, z̃1, z̃2, and V3 (log scale)
+    =========================  ===================================================================
+
+    References and errors are the **task** references (the paper's q2d = π(1/4 + sin(πt)/24),
+    λd = 5 + sin(πt)), not the start blend, as in ``rundata.summary``; where the law's
+    (blended) reference differs it is drawn dotted. Time axis 0 – ``t_max`` (10 s as in the
+    paper; ``--t-max``).
+    """
     rd = run if isinstance(run, RunData) else RunData.load(run)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,31 +1,21 @@
 """The paper's three-step smooth sliding-mode backstepping law as one generated function.
 
-``build_law_function`` assembles steps 1–3 (step1.py, step2.py, step3.py) on one
-CasADi SX graph with inputs
+:func:`build_law_function` assembles steps 1–3 (step1.py, step2.py, step3.py) on one CasADi SX
+graph with inputs
 
     X = (q, q̇2, q_m, q̇_m, λ, e_λ)   (reduced.py),  t,  θ (layout.py),  p0 (nominal model)
 
-and generates C for it once (fjr_plant.codegen). N0 and w0 are exact Lie
-derivatives by forward-mode AD on that graph; there is no graph building, no finite
-difference and no allocation per call. Joint-space outputs are in ordinary joint
-order; ``s`` is in the paper's order ``[e_λ; ė_p + Λ e_p]``.
-
-Why CasADi (and not sympy): ``jtimes`` gives the directional derivatives N0 = L_f0 z1d
-and w0 = L_f0 z2d directly on an expression graph with shared subexpressions, in
-seconds for n = 2–4, and generates plain C whose cost per call is a few µs;
-sympy's expanded trees of the second Lie derivative grow much larger and its code
-generation is slower to build.
-
-The force filter ``ė_λ = −α e_λ + Λ_λ λ̃`` is the law's internal state, and, with the
-option ``force_measurement_filter_hz`` > 0, the force measurement filter ζ (step1.py),
-appended to X and advanced exactly by :meth:`SmoothSlidingModeLaw.advance_zeta`.
-Between samples, :meth:`SmoothSlidingModeLaw.advance_filter` advances it exactly for
-a λ̃ held over the interval (zero-order hold of the measured force):
-``e_λ(t+h) = e^{−αh} e_λ(t) + (1 − e^{−αh})/α · Λ_λ λ̃``.
+and generates C for it once (fjr_plant.codegen); :class:`SmoothSlidingModeLaw` evaluates it and
+advances the law's internal states between samples; :func:`law_graph` gives the intermediate
+expressions. Joint-space outputs are in ordinary joint order; ``s`` is in the paper's order
+``[e_λ; ė_p + Λ e_p]``. Why CasADi, and the internal states: docs/law.md § law.py.
 """
 
 from __future__ import annotations
 
+# CasADi, not sympy: jtimes gives N0 = L_f0 z1d and w0 = L_f0 z2d directly on a graph with shared
+# subexpressions, in seconds for n = 2–4, as plain C at a few µs a call; sympy's expanded trees of the
+# second Lie derivative grow much larger and its code generation is slower to build
 import casadi as cs
 import numpy as np
 
@@ -62,6 +52,9 @@ def law_graph(robot: FlexibleJointRobot, part: Partition, force_filter: bool = F
 
 
 def build_law_function(robot: FlexibleJointRobot, part: Partition, force_filter: bool = False) -> cs.Function:
+    """The law as one CasADi Function (X, t, θ, p0) → OUTPUT_NAMES. N0 and w0 are exact Lie
+    derivatives by forward-mode AD on the graph: no finite difference; once generated to C, no
+    graph building and no allocation per call."""
     X, theta, p0, F, s1, s2, s3 = law_graph(robot, part, force_filter)
     Pt = F.P.T  # paper → ordinary
     outs = {
@@ -80,6 +73,10 @@ class SmoothSlidingModeLaw:
 
     ``compute(...)`` evaluates the law at one measured state; results are views into
     reused buffers (``self.out[name]``): copy what you keep.
+
+    The law's internal states: the force filter ``ė_λ = −α e_λ + Λ_λ λ̃`` and, with the option
+    ``force_measurement_filter_hz`` > 0, the force measurement filter ζ (step1.py), appended to X.
+    Between samples :meth:`advance_filter` and :meth:`advance_zeta` advance them exactly.
     """
 
     def __init__(self, robot: FlexibleJointRobot, part: Partition, theta: np.ndarray, p0: np.ndarray,
@@ -143,7 +140,8 @@ class SmoothSlidingModeLaw:
         return self.out
 
     def advance_filter(self, e_lam: np.ndarray, lam_tilde: np.ndarray, h: float) -> np.ndarray:
-        """Exact ZOH advance of ė_λ = −α e_λ + Λ_λ λ̃ over h (λ̃ held)."""
+        """Exact ZOH advance of ė_λ = −α e_λ + Λ_λ λ̃ over h (λ̃ held: zero-order hold of the
+        measured force): ``e_λ(t+h) = e^{−αh} e_λ(t) + (1 − e^{−αh})/α · Λ_λ λ̃`` (h Λ_λ λ̃ for α = 0)."""
         if h != self._filter_h:                   # a sampled loop mostly repeats one h: compute once
             a = self._alpha
             self._decay = np.exp(-a * h)

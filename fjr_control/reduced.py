@@ -1,29 +1,13 @@
-"""The controller's variables and the model in the paper's coordinates (§2.1–2.2).
+"""The controller's variables and the model in the paper's coordinates (§2.1–2.2, eqs. 5–6).
 
-What the controller knows is collected in
-
-    X = (q, q̇2, q_m, q̇_m, λ, e_λ)      (control_law.md §5)
-
-with ``q``, ``q_m``, ``q̇_m`` in ordinary joint order (as measured), ``q̇2`` the
-independent joint velocities, ``λ`` the measured constraint force and ``e_λ`` the
-force filter state. The law is written in the paper's order ``q_p = P q`` (dependent
-joints first); :class:`PaperFrame` builds every model quantity there from the
-nominal model (estimates ``φ0``, nominal ``K``, ``J_m0``):
-
-    A = [A1 A2],  Ω' = −A1⁻¹A2,  J = [Ω'; I],  T,  Ṫ                 (§2.1, Facts 1–4)
-    M̄ = T^T M T,  C̄ = T^T (M Ṫ + C T),  Ḡ = T^T G                    (5)
-    M_ = J^T M J,  C_ = J^T (M J̇ + C J),  G_ = J^T G                  (6)
-
-*Departure from the printed paper:* (6) prints ``C_ = J^T C J``; differentiating
-``q̇ = J q̇2`` gives ``q̈ = J q̈2 + J̇ q̇2``, so ``C_`` carries ``J^T M J̇`` too
-(``J̇ = Ṫ E2^T``). We use the derived form.
-
-The nominal vector field ``f0(X, t)`` (control_law.md §5) along which N0 and w0 are
-Lie derivatives:
-
-    q̇ = J q̇2,   q̈2 = M_⁻¹ (J^T z1 − J^T B − C_ q̇2 − G_)  (φ = φ0),
-    q̇_m = measured,  q̈_m = 0 (nothing in z2d depends on q̇_m),
-    λ̇ = 0 (unknown: covered by ΔN̄, Δw̄),  ė_λ = −α e_λ + Λ_λ (λd − λ).
+:class:`Variables` holds the symbols of ``X = (q, q̇2, q_m, q̇_m, λ, e_λ)`` (control_law.md §5)
+and t, with the force measurement filter's states ζ appended when that option is on
+(:func:`force_filter_rhs`). :class:`PaperFrame` builds every model quantity in the paper's
+order ``q_p = P q`` (dependent joints first) from the nominal model (estimates φ0, nominal K,
+J_m0): ``A = [A1 A2]``, Ω', J, T, Ṫ (§2.1, Facts 1–4), M, C, G, B, z1 and the reduced
+dynamics (6). The equation listing and the nominal vector field f0 along which N0 and w0 are
+Lie derivatives: docs/law.md § reduced.py. The departure in C_ of (6) is noted at
+:meth:`PaperFrame.q2ddot_nominal`.
 """
 
 from __future__ import annotations
@@ -58,7 +42,11 @@ def force_filter_rhs(omega, lam, zeta, m: int):
 
 
 class Variables:
-    """Symbols of X and t, with named parts (SX)."""
+    """Symbols of X and t, with named parts (SX).
+
+    ``q``, ``q_m``, ``q̇_m`` in ordinary joint order (as measured), ``q̇2`` the independent joint
+    velocities, ``λ`` the measured constraint force, ``e_λ`` the force filter state.
+    """
 
     def __init__(self, n: int, m: int, force_filter: bool = False):
         k = n - m
@@ -91,7 +79,11 @@ class Variables:
 
 
 class PaperFrame:
-    """Model quantities in the paper's order at the symbolic state, nominal parameters."""
+    """Model quantities in the paper's order at the symbolic state, nominal parameters.
+
+    ``A = [A1 A2]``, ``Ω' = −A1⁻¹A2``, ``J = [Ω'; I]``, T, Ṫ (§2.1, Facts 1–4); (5) is
+    ``M̄ = T^T M T``, ``C̄ = T^T (M Ṫ + C T)``, ``Ḡ = T^T G``; (6) is in :meth:`q2ddot_nominal`.
+    """
 
     def __init__(self, robot: FlexibleJointRobot, part: Partition, X: Variables, p0):
         n, m = robot.n, robot.m
@@ -129,11 +121,17 @@ class PaperFrame:
         return self.P @ self.robot.Y(self.X.q, self.qdot, self.P.T @ v_p, self.P.T @ a_p, self.p0)
 
     def q2ddot_nominal(self):
-        """Reduced dynamics (6) solved for q̈2 with φ = φ0 (λ drops out: J^T A^T = 0)."""
+        """Reduced dynamics (6) solved for q̈2 with φ = φ0 (λ drops out: J^T A^T = 0):
+        ``q̈2 = M_⁻¹ (J^T z1 − J^T B − C_ q̇2 − G_)``, the q̈2 of the nominal vector field f0.
+
+        *Departure from the printed paper:* (6) prints ``C_ = J^T C J``; differentiating
+        ``q̇ = J q̇2`` gives ``q̈ = J q̈2 + J̇ q̇2``, so ``C_`` carries ``J^T M J̇`` too
+        (``J̇ = Ṫ E2^T``). We use the derived form.
+        """
         J, M, C = self.J, self.M, self.C
-        M_ = J.T @ M @ J
-        C_ = J.T @ (M @ self.Jdot + C @ J)
-        G_ = J.T @ self.G
+        M_ = J.T @ M @ J                        # M_ = J^T M J
+        C_ = J.T @ (M @ self.Jdot + C @ J)      # C_ = J^T (M J̇ + C J); printed J^T C J (departure, above)
+        G_ = J.T @ self.G                       # G_ = J^T G
         return cs.solve(M_, J.T @ self.z1 - J.T @ self.B - C_ @ self.X.q2dot - G_)
 
     def Tinv_T(self):

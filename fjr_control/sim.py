@@ -1,22 +1,11 @@
 """``fjr-sim``: the closed loop offline, no ROS.
 
-Runs the plant simulator with the controller in the loop from a parameter file
-(the same ``config/*.yaml`` the nodes read):
-
-* ``sampled`` — the law evaluated once per control period at the plant's
-  ``rate_hz``, torque held (zero-order hold), saturation and rate limits applied, the
-  force filter advanced exactly between samples. This is what the ROS loop does.
-  ``--delay-periods``, ``--angle-noise``, ``--force-noise``, ``--seed`` add command
-  delay and seeded white sensor noise (``run_sampled``; the task family of
-  ``bench/tasks.py`` uses them).
-* ``continuous`` — the law evaluated inside the integrator at every RK4 stage
-  (fixed step ``--continuous-substeps`` per period, projection after each), the
-  force filter integrated with the plant. Saturation applies; the rate limit does
-  not (it is a sampled-loop device).
-
-Both print a summary table and write ``<out>/<name>_<mode>.json`` (the fields of
-``summary.json``) and ``<out>/<name>_<mode>.npz`` (RunData), and optionally an
-``.rrd`` through the recorder's logging code.
+Runs the plant simulator with the controller in the loop from a parameter file (the same
+``config/*.yaml`` the nodes read; :func:`load_config`), in two modes: ``sampled``
+(:func:`run_sampled`, what the ROS loop does) and ``continuous`` (:func:`run_continuous`, the
+law inside every RK4 stage). Both print a summary table and write ``<out>/<name>_<mode>.json``
+(the fields of ``summary.json``) and ``<out>/<name>_<mode>.npz`` (RunData), and optionally an
+``.rrd`` through the recorder's logging code. :func:`main` is the command line.
 """
 
 from __future__ import annotations
@@ -99,7 +88,10 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_per
                 answer_every: int = 1, angle_noise: float = 0.0, force_noise: float = 0.0,
                 seed: int = 0) -> tuple[RunData, dict]:
     """Sampled closed loop: per state, exactly what the controller node does
-    (:class:`fjr_control.controller.SampledController`, stamps ``round(t·1e9)`` ns).
+    (:class:`fjr_control.controller.SampledController`, stamps ``round(t·1e9)`` ns): the law
+    evaluated once per control period at the plant's ``rate_hz``, torque held (zero-order
+    hold), saturation and rate limits applied, the force filter advanced exactly between
+    samples. This is what the ROS loop does.
 
     ``delay_periods`` = d applies the command computed at sample k over period k + d (a
     realtime plant applies the answer to state k one tick late: d = 1); ``answer_every``
@@ -108,6 +100,8 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_per
     add white Gaussian noise of that standard deviation to what the controller measures
     — the link and rotor angles q, q_m, and the contact force λ — seeded by ``seed``
     (numpy's default generator), the plant itself unaffected. Defaults: the lockstep loop.
+    ``fjr-sim``'s ``--delay-periods``, ``--angle-noise``, ``--force-noise``, ``--seed`` set
+    them; the task family of ``bench/tasks.py`` uses them.
     """
     plant, ctrl = _prepare(pv, cv, compiled)
     sim = plant.sim
@@ -210,6 +204,10 @@ def build_closed_loop(plant: Plant, ctrl: Controller, substeps: int) -> cs.Funct
 
 
 def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, compiled=None) -> tuple[RunData, dict]:
+    """Continuous closed loop: the law evaluated inside the integrator at every RK4 stage
+    (fixed step, ``substeps`` per period — ``--continuous-substeps`` — projection after each),
+    the force filter integrated with the plant. Saturation applies; the rate limit does not
+    (it is a sampled-loop device)."""
     plant, ctrl = _prepare(pv, cv, compiled)
     sim, law = plant.sim, ctrl.law
     n, m = plant.n, plant.robot.m

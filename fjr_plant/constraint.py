@@ -1,26 +1,13 @@
 """Holonomic constraints σ(q) = 0 on the end effector, and the paper's partition.
 
-Interface (what a new constraint shape implements): ``m`` rows, ``n_params``
-parameters, ``param_names``, ``sigma(x, c)`` — the residual as a function of the
-end-effector position ``x ∈ R²`` (SX) and the parameters ``c`` — and
-``params_from_values`` (schema values → ``c``). Everything else — ``A = ∂σ/∂q``,
-``Ȧ q̇``, ``Ω' = −A1⁻¹ A2``, ``J``, ``T``, ``Ṫ`` — is derived from it by
-differentiation (:class:`Partition`, control_law.md §1), and so is the numeric
-geometry of :class:`Surface` (σ, ``G = ∂σ/∂x``, the normal, λ from a force, points
-for drawing): the constraint is the one source of geometry. Shapes: :class:`LineConstraint`
-(``"line"``) and :class:`CircleConstraint` (``"circle"``).
-
-**Sign convention.** ``σ > 0`` on the robot's side of the surface, ``σ = 0`` on it.
-The force the surface exerts on the end effector is ``F = (∂σ/∂x)^T λ``; since
-``∂σ/∂x`` points from the surface back toward the robot, ``λ > 0`` means the surface
-pushes the end effector back: the end effector **presses** on the surface with
-force ``λ``. Every shape here has ``|∂σ/∂x| = 1`` on the surface, so ``λ`` is in N.
-The surface normal ``n`` points the other way, from the robot's side into the surface.
-
-*Departure from the printed paper:* the paper writes the wall as
-``cos(q2) + cos(q1 + q2) = 1``, i.e. ``σ = x − 1``, under which a pressing contact has
-``λ < 0`` while its ``λ_d = 5 + sin(πt) > 0``. We use ``σ = 1 − x`` so that the
-paper's positive ``λ_d`` is a pressing force.
+A shape (:class:`Constraint`; :class:`LineConstraint` ``"line"`` and :class:`CircleConstraint`
+``"circle"``, by kind in :data:`KINDS`, made by :func:`make_constraint`) gives only its residual
+``σ(x; c)`` at the end-effector position and its parameters; everything else — ``A = ∂σ/∂q``,
+``Ȧ q̇``, Ω', J, T, Ṫ (:class:`Partition`, control_law.md §1) and the numeric geometry of
+:class:`Surface` — is derived from it by differentiation: the constraint is the one source of
+geometry. Sign convention (on :class:`Constraint`): σ > 0 on the robot's side, λ > 0 means the
+end effector presses on the surface. The paper's wall has the opposite sign (the departure is
+noted at :class:`LineConstraint`).
 """
 
 from __future__ import annotations
@@ -42,7 +29,21 @@ __all__ = ["Constraint", "LineConstraint", "CircleConstraint", "make_constraint"
 class Constraint:
     """Base of end-effector constraints. Subclasses set m, param_names, kind, sigma
     and params_from_values; they may give exact points for drawing
-    (:meth:`exact_surface_points`)."""
+    (:meth:`exact_surface_points`).
+
+    Interface (what a new constraint shape implements): ``m`` rows, ``n_params``
+    parameters, ``param_names``, ``sigma(x, c)`` — the residual as a function of the
+    end-effector position ``x ∈ R²`` (SX) and the parameters ``c`` — and
+    ``params_from_values`` (schema values → ``c``). Everything else is derived from σ by
+    differentiation (:class:`Partition`, :class:`Surface`, ``FlexibleJointRobot``).
+
+    **Sign convention.** ``σ > 0`` on the robot's side of the surface, ``σ = 0`` on it.
+    The force the surface exerts on the end effector is ``F = (∂σ/∂x)^T λ``; since
+    ``∂σ/∂x`` points from the surface back toward the robot, ``λ > 0`` means the surface
+    pushes the end effector back: the end effector **presses** on the surface with
+    force ``λ``. Every shape here has ``|∂σ/∂x| = 1`` on the surface, so ``λ`` is in N.
+    The surface normal ``n`` points the other way, from the robot's side into the surface.
+    """
 
     m: int = 1
     param_names: tuple[str, ...] = ()
@@ -86,6 +87,11 @@ class LineConstraint(Constraint):
     ``σ(x) = d − n·x`` (≥ 0 on the robot's side), ``∂σ/∂x = −nᵀ``. Parameters
     ``c = (θ, d)``: ``normal_angle`` θ (rad) and ``offset`` d (m). The paper's wall
     ``x = 1`` is θ = 0, d = 1.
+
+    *Departure from the printed paper:* the paper writes the wall as
+    ``cos(q2) + cos(q1 + q2) = 1``, i.e. ``σ = x − 1``, under which a pressing contact has
+    ``λ < 0`` while its ``λ_d = 5 + sin(πt) > 0``. We use ``σ = 1 − x`` so that the
+    paper's positive ``λ_d`` is a pressing force.
     """
 
     m = 1
@@ -94,6 +100,7 @@ class LineConstraint(Constraint):
 
     def sigma(self, x, c):
         theta, d = c[0], c[1]
+        # σ = d − n·x: for the paper's wall 1 − x, not the printed x − 1 (departure: see the class docstring)
         return d - (cs.cos(theta) * x[0] + cs.sin(theta) * x[1])
 
     @classmethod
@@ -254,7 +261,7 @@ class Surface:
 
     One generated function evaluates ``σ(x; c)`` and ``G = ∂σ/∂x`` (m×2) at a point;
     its buffers are allocated once (codegen.py), so each evaluation allocates only the
-    small arrays it returns. Sign conventions as in the module docstring: ``G`` points
+    small arrays it returns. Sign conventions as in :class:`Constraint`: ``G`` points
     toward the robot's side, the force is ``F = Gᵀ λ`` (λ > 0: pressing), the normal
     ``n = −Gᵀ/|G|`` (m = 1) points into the surface.
 

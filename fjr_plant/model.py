@@ -5,25 +5,11 @@ Link side, joint coordinates ``q`` in ordinary serial order (joint 1 at the base
     M(q) q̈ + C(q, q̇) q̇ + G(q) = K (q_m − q) + A(q)^T λ          (2)
     J_m q̈_m + K (q_m − q)      = τ + τ_d                        (3)
 
-The arm is planar and serial with n links of lengths ``a_i`` and point masses
-``m_i`` at the link tips (the paper's §4 arm: n = 2, m = a = 1, g = 9.8). Every
-expression is derived symbolically (CasADi SX) from the kinematics, never written
-by hand per robot:
-
-* ``M`` from the tip Jacobians, ``M = Σ m_i J_i^T J_i``;
-* ``C`` from the Christoffel symbols of ``M``, so that ``Ṁ − 2C`` is skew;
-* ``G = ∂U/∂q`` with ``U = Σ m_i g y_i`` (gravity along −y);
-* the Slotine–Li regressor ``Y(q, q̇, v, a) = ∂(M a + C v + G)/∂φ`` with
-  ``φ = (m_1 … m_n)``: exact because the left side is linear in the masses.
-
-Spong joints: ``K = diag(k_i)``, ``J_m = diag(j_i)``, rotor angles ``q_m``.
-
-The constraint is any object with the small interface of
-:class:`fjr_plant.constraint.Constraint`.
-
-Parameter vector ``p`` (one flat vector, an input of every generated function so a
-new YAML needs no regeneration): ``[a (n), g, m (n), k (n), j_m (n), c (n_c)]`` with
-``c`` the constraint's own parameters. :class:`ParamLayout` names the slices.
+:class:`PlanarArm` derives M, C, G and the Slotine–Li regressor Y symbolically (CasADi SX) from
+the kinematics of a planar serial arm with point masses at the link tips, never by hand per
+robot; :class:`FlexibleJointRobot` adds the Spong joints and a constraint
+(:class:`fjr_plant.constraint.Constraint`) and solves (2)–(3) in KKT form;
+:class:`ParamLayout` names the slices of the flat parameter vector ``p``.
 """
 
 from __future__ import annotations
@@ -42,7 +28,9 @@ class PlanarArm:
     """Rigid planar serial arm with point masses at the link tips.
 
     All methods take and return CasADi SX (or anything CasADi accepts).
-    ``lengths`` and ``masses`` are n-vectors, ``g`` a scalar.
+    ``lengths`` and ``masses`` are n-vectors, ``g`` a scalar. n links of lengths ``a_i`` and
+    point masses ``m_i`` at the link tips (the paper's §4 arm: n = 2, m = a = 1, g = 9.8). Every
+    expression is derived symbolically from the kinematics, never written by hand per robot.
     """
 
     def __init__(self, n: int):
@@ -77,7 +65,8 @@ class PlanarArm:
         return M
 
     def coriolis(self, q, qd, lengths, masses):
-        """C(q, q̇) from the Christoffel symbols of the first kind:
+        """C(q, q̇) from the Christoffel symbols of the first kind of ``M``, so that ``Ṁ − 2C``
+        is skew:
 
         C_kj = Σ_i ½ (∂M_kj/∂q_i + ∂M_ki/∂q_j − ∂M_ij/∂q_k) q̇_i
         """
@@ -94,15 +83,19 @@ class PlanarArm:
         return C
 
     def potential(self, q, lengths, masses, g):
+        """U = Σ m_i g y_i (gravity along −y)."""
         return sum(masses[i] * g * tip[1] for i, tip in enumerate(self.tip_positions(q, lengths)))
 
     def gravity(self, q, lengths, masses, g):
+        """G = ∂U/∂q."""
         return cs.gradient(self.potential(q, lengths, masses, g), q)
 
     def regressor(self, q, qd, v, a, lengths, masses_sym, g):
         """Slotine–Li regressor Y with M(q) a + C(q, q̇) v + G(q) = Y φ (Property 5).
 
-        ``masses_sym`` must be a pure SX symbol vector (φ); Y does not depend on it.
+        ``Y(q, q̇, v, a) = ∂(M a + C v + G)/∂φ`` with ``φ = (m_1 … m_n)``: exact because the
+        left side is linear in the masses. ``masses_sym`` must be a pure SX symbol vector (φ); Y
+        does not depend on it.
         """
         lhs = (self.inertia(q, lengths, masses_sym) @ a
                + self.coriolis(q, qd, lengths, masses_sym) @ v
@@ -112,7 +105,11 @@ class PlanarArm:
 
 @dataclass(frozen=True)
 class ParamLayout:
-    """Slices of the flat parameter vector ``p`` = [a, g, m, k, j_m, c]."""
+    """Slices of the flat parameter vector ``p`` = [a (n), g, m (n), k (n), j_m (n), c (n_c)].
+
+    One flat vector, an input of every generated function, so a new YAML needs no
+    regeneration; ``c`` holds the constraint's own parameters.
+    """
 
     n: int
     n_c: int
@@ -165,6 +162,8 @@ class FlexibleJointRobot:
 
     Holds the SX symbols and builds the expressions both the simulator and the
     controller use. ``q, qd, qm, qmd`` are n-vectors, ``p`` the flat parameters.
+    Spong joints: ``K = diag(k_i)``, ``J_m = diag(j_i)``, rotor angles ``q_m``. ``constraint``
+    is any object with the small interface of :class:`fjr_plant.constraint.Constraint`.
     """
 
     def __init__(self, n: int, constraint: Constraint):

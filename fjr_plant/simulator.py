@@ -1,22 +1,12 @@
 """Simulator of the constrained flexible-joint robot (eqs. 2–3), exact to round-off.
 
-Scheme (documented choice, issue #2 §3):
-
-* State ``x = (q, q̇, q_m, q̇_m)`` ∈ R^{4n} in ordinary joint order.
-* Dynamics: the index-1 KKT form — ``λ`` from ``A q̈ + Ȧ q̇ = 0`` (model.py) — so
-  ``λ`` is the multiplier of the dynamics at every state, not a fitted force.
-* Integration: classical RK4 with ``substeps`` fixed sub-steps per control period;
-  the torque ``τ`` is held over the period (zero-order hold); the disturbance
-  ``τ_d(t) = d0 + d_amp ⊙ sin(d_omega t + d_phase)`` is evaluated at each stage time.
-* After every sub-step the state is projected back onto the constraint manifold:
-  two Gauss–Newton steps ``q ← q − A^T (A A^T)⁻¹ σ(q)`` (quadratic convergence
-  from an O(h⁵) drift: round-off), then the M-orthogonal velocity projection
-  ``q̇ ← q̇ − M⁻¹A^T (A M⁻¹ A^T)⁻¹ A q̇`` (the smallest change of kinetic energy that
-  makes ``A q̇ = 0``). Measured drift: see ``test/test_simulator.py`` and README.
-* One control period (all sub-steps) is one generated C function (CasADi
-  ``mapaccum`` → C loop), so a period costs one call from Python and no allocation.
-
-Deterministic: fixed steps, no adaptivity, same inputs → same bits.
+:class:`Simulator` advances the state ``x = (q, q̇, q_m, q̇_m)`` one control period at a time
+with τ held: classical RK4 with fixed sub-steps (:func:`build_period`) on the index-1 KKT form
+of (2)–(3) (:func:`build_ode`), each sub-step projected back onto the constraint manifold
+(:func:`build_projection`), the whole period one generated C function; :func:`build_outputs`
+gives what the plant measures (:class:`Outputs`). The scheme is a documented choice (issue #2
+§3), each part described at its function. Deterministic: fixed steps, no adaptivity, same
+inputs → same bits.
 """
 
 from __future__ import annotations
@@ -33,7 +23,13 @@ __all__ = ["Simulator", "Outputs", "build_ode"]
 
 
 def build_ode(robot: FlexibleJointRobot) -> cs.Function:
-    """ẋ = f(x, t, τ, dist, p): eqs. (2)–(3) with λ eliminated (index 1)."""
+    """ẋ = f(x, t, τ, dist, p): eqs. (2)–(3) with λ eliminated (index 1).
+
+    The index-1 KKT form: ``λ`` from ``A q̈ + Ȧ q̇ = 0`` (model.py), so ``λ`` is the multiplier
+    of the dynamics at every state, not a fitted force. The disturbance
+    ``τ_d(t) = d0 + d_amp ⊙ sin(d_omega t + d_phase)`` is evaluated at the given time (each RK4
+    stage time).
+    """
     n = robot.n
     x = cs.SX.sym("x", 4 * n)
     t = cs.SX.sym("t")
@@ -49,6 +45,13 @@ def build_ode(robot: FlexibleJointRobot) -> cs.Function:
 
 
 def build_projection(robot: FlexibleJointRobot, gauss_newton_steps: int = 2) -> cs.Function:
+    """Project a state back onto the constraint manifold (after every sub-step).
+
+    Two Gauss–Newton steps ``q ← q − A^T (A A^T)⁻¹ σ(q)`` (quadratic convergence from an O(h⁵)
+    drift: round-off), then the M-orthogonal velocity projection
+    ``q̇ ← q̇ − M⁻¹A^T (A M⁻¹ A^T)⁻¹ A q̇`` (the smallest change of kinetic energy that makes
+    ``A q̇ = 0``). Measured drift: see ``test/test_simulator.py`` and README.
+    """
     n = robot.n
     x = cs.SX.sym("x", 4 * n)
     p = robot.p
@@ -64,7 +67,12 @@ def build_projection(robot: FlexibleJointRobot, gauss_newton_steps: int = 2) -> 
 
 
 def build_period(robot: FlexibleJointRobot, substeps: int) -> cs.Function:
-    """One control period: ``substeps`` RK4 steps of size h, each followed by projection."""
+    """One control period: ``substeps`` RK4 steps of size h, each followed by projection.
+
+    Classical RK4 with fixed sub-steps, ``h = dt / substeps``; the torque ``τ`` is held over the
+    period (zero-order hold). All sub-steps are one function (CasADi ``mapaccum`` → a C loop),
+    so a period costs one call from Python and no allocation.
+    """
     n = robot.n
     ode = build_ode(robot)
     proj = build_projection(robot)
@@ -131,7 +139,9 @@ class Outputs:
 class Simulator:
     """Fixed-step simulator of one robot with fixed parameters.
 
-    ``step(tau)`` advances one control period ``dt`` with ``tau`` held constant.
+    ``step(tau)`` advances one control period ``dt`` with ``tau`` held constant. State
+    ``x = (q, q̇, q_m, q̇_m)`` ∈ R^{4n} in ordinary joint order. Deterministic: fixed steps, no
+    adaptivity, same inputs → same bits.
     """
 
     def __init__(self, robot: FlexibleJointRobot, p: np.ndarray, *, dt: float, substeps: int = 4,
