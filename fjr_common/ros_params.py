@@ -121,7 +121,7 @@ def run_node(name: str, argv: list[str], make_node) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-    from .rt_loop import apply_realtime, freeze_gc
+    from .rt_loop import apply_realtime, freeze_gc, leave_realtime
 
     try:
         check_yaml_syntax(argv, name)
@@ -158,6 +158,7 @@ def run_node(name: str, argv: list[str], make_node) -> int:
             raise
         stopped = f"{type(e).__name__} after shutdown"
     finally:
+        leave_realtime()
         summary = node.summary() if node is not None else None
         if node is not None:
             try:

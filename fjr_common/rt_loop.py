@@ -26,7 +26,8 @@ from rclpy.callback_groups import CallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-__all__ = ["HotPath", "Loop", "LOOP_STYLES", "Publishing", "apply_realtime", "freeze_gc"]
+__all__ = ["HotPath", "Loop", "LOOP_STYLES", "Publishing", "apply_realtime", "freeze_gc", "leave_realtime",
+           "restore_realtime"]
 
 LOOP_STYLES = ("waitset", "executor")
 HOUSEKEEPING_PERIOD_S = 0.02      # parameter services & timers served at most this often (waitset)
@@ -256,6 +257,18 @@ def restore_realtime() -> None:
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(_rt_priority))
             except OSError:
                 pass
+        # The kernel counts RLIMIT_RTTIME per thread until the thread wakes up from a sleep *as a
+        # real-time thread*, and it raised the soft limit by 1 s with each SIGXCPU. A loop kept
+        # busy by a flood (never sleeping while dropped) went on from its old count, and after
+        # two drops met the hard limit: SIGKILL (reproduced in test_rt_loop.py). So: sleep once,
+        # now under SCHED_FIFO (the count restarts at the wake-up; the other threads block on their
+        # own), then put the soft limit back.
+        time.sleep(1e-4)
+        limit = int(RT_CPU_LIMIT_S * 1e6)
+        try:
+            resource.setrlimit(resource.RLIMIT_RTTIME, (limit, resource.getrlimit(resource.RLIMIT_RTTIME)[1]))
+        except (OSError, ValueError):
+            pass
 
 
 def _drop_realtime(signum, frame) -> None:
@@ -273,6 +286,21 @@ def _drop_realtime(signum, frame) -> None:
             pass
     os.write(2, b"fjr: real-time priority dropped: a thread ran 0.5 s without blocking (SIGXCPU); "
                 b"normal scheduling for 2 s\n")
+
+
+def leave_realtime() -> None:
+    """At shutdown: every thread back to normal scheduling and SIGXCPU ignored. Python restores
+    the default handlers while it finalizes, and a SIGXCPU then (a shutdown that keeps a
+    real-time thread busy for RT_CPU_LIMIT_S) would end a clean exit as 'CPU time limit
+    exceeded' (exit 152)."""
+    if not _rt_priority:
+        return
+    signal.signal(signal.SIGXCPU, signal.SIG_IGN)
+    for tid in (int(t) for t in os.listdir("/proc/self/task")):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
 
 
 def freeze_gc() -> None:

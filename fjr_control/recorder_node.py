@@ -476,6 +476,8 @@ def run(args: list[str] | None = None) -> int:
                                + (f"saved {node.values['path']}" if "save" in node.values["sink"] else "closed"))
         return 0
     finally:
+        from fjr_common.rt_loop import leave_realtime
+        leave_realtime()
         if node is not None:
             node.close()
             node.loop.shutdown()

@@ -687,8 +687,8 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
                 last_answered = max(last_answered, stamp_ns(m.state_stamp))
         fuzzer.burst(target, rate, cases, last_answered)
         obs.drain(0.02)
-        assert ctrl.running(), f"controller died in burst {k} (seed {SEED}):\n{ctrl.log_tail()}"
-        assert plant.running(), f"plant died in burst {k} (seed {SEED}):\n{plant.log_tail()}"
+        assert ctrl.running(), f"controller died (exit {ctrl.returncode}) in burst {k} (seed {SEED}):\n{ctrl.log_tail()}"
+        assert plant.running(), f"plant died (exit {plant.returncode}) in burst {k} (seed {SEED}):\n{plant.log_tail()}"
     t_fuzz_end = time.monotonic()
     fuzz_end_ns = obs.plant_now_ns()
     print(f"fuzz: {fuzzer.sent} messages in {t_fuzz_end - t_fuzz:.1f} s ({fuzzer.publish_s:.1f} s publishing), "
