@@ -518,6 +518,9 @@ class PlantNode(ManagedLoopNode):
                 "lateness": _percentiles(lat), "command_latency": _percentiles(self._cmd_latency),
                 "period": _percentiles(self._period_s),
                 "max_abs_sigma": float(self._max_sigma.max()),
+                # realtime: state k was due at t0 + k/rate_hz on this machine's CLOCK_MONOTONIC
+                # (time.monotonic() in any process here): plant time of a wall instant, for tests
+                "t0_monotonic_s": None if math.isnan(self._t0) else self._t0,
                 "wakeups": self.loop.wakeups, "taken": self.loop.taken}
 
     def write_stats(self) -> None:

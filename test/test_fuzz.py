@@ -127,7 +127,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension  # noqa: E402
 LONG = os.environ.get("FJR_FUZZ_LONG", "") not in ("", "0")
 SEED = int(os.environ.get("FJR_FUZZ_SEED", "20261215"))
 PER_NODE = int(os.environ.get("FJR_FUZZ_PER_NODE", 100_000 if LONG else 10_000))   # generated messages per node
-pytestmark = pytest.mark.timeout(1800 if LONG else 180)
+pytestmark = pytest.mark.timeout(1800 if LONG else 300)
 
 TUNED = CONFIG / "tuned.yaml"
 START_TIMEOUT = 30.0
@@ -154,6 +154,7 @@ WARMUP_MAX_S = 10.0                           # ... and converged (the last seco
 E_P_MAX = 1e-2                                # rad
 LAMBDA_TILDE_MAX = 1e-1                       # N
 RECOVERY_WINDOW_S = 1.0                       # all answered states below the thresholds this long ...
+DRAIN_MAX_S = 60.0                            # after the plant stops: the probe takes what is on its way
 RECOVERY_TIMEOUT_S = 20.0                     # ... starting within this long (plant time) after the fuzz: a kicked
                                               # arm is re-started by the supervisor (0.2 s lost + 1 s blend, maybe twice)
 INT32_MAX = 2**31 - 1
@@ -690,7 +691,6 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
         assert ctrl.running(), f"controller died (exit {ctrl.returncode}) in burst {k} (seed {SEED}):\n{ctrl.log_tail()}"
         assert plant.running(), f"plant died (exit {plant.returncode}) in burst {k} (seed {SEED}):\n{plant.log_tail()}"
     t_fuzz_end = time.monotonic()
-    fuzz_end_ns = obs.plant_now_ns()
     print(f"fuzz: {fuzzer.sent} messages in {t_fuzz_end - t_fuzz:.1f} s ({fuzzer.publish_s:.1f} s publishing), "
           f"{len(order)} bursts; plant invalid {fuzzer.plant_invalid}")
     print("achieved:", ", ".join(f"{r}× bursts {n} messages at {n / max(t, 1e-9) / 1e3:.1f} kHz"
@@ -698,13 +698,32 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
     print("cases:", json.dumps(dict(sorted(fuzzer.kinds.items()))))
     assert fuzzer.sent["controller"] >= PER_NODE and fuzzer.sent["plant"] >= PER_NODE, fuzzer.sent
 
-    # recovery: in plant time, from the end of the fuzz
-    deadline = time.monotonic() + RECOVERY_TIMEOUT_S + RECOVERY_WINDOW_S + 2.0
-    rec, post = None, (math.inf, math.inf)
-    while rec is None and time.monotonic() < deadline and ctrl.running() and plant.running():
+    # recovery, in plant time from the end of the fuzz. The probe (normal scheduling, beside two
+    # SCHED_FIFO nodes on two cores) receives the loop's messages late — seconds behind by the
+    # fuzz's end — so the loop runs on for the whole recovery allowance first, then the plant is
+    # stopped, the probe takes everything still on its way, and the recovery is judged on all of
+    # it, with the fuzz's end mapped to plant time by the plant's own clock (t0_monotonic_s).
+    end = time.monotonic() + RECOVERY_TIMEOUT_S + RECOVERY_WINDOW_S + 1.0
+    while time.monotonic() < end and ctrl.running() and plant.running():
         obs.drain(0.25)
-        rec, post = recovery(obs.st.msgs(seq0), fuzz_end_ns)
+    assert ctrl.running(), f"controller died (exit {ctrl.returncode}) after the fuzz:\n{ctrl.log_tail()}"
+    assert plant.running(), f"plant died (exit {plant.returncode}) after the fuzz:\n{plant.log_tail()}"
+    assert plant.stop(signal.SIGINT) == 0, plant.log_tail()
+    idle_end = time.monotonic() + DRAIN_MAX_S
+    last_n, idle_since = len(obs.st), time.monotonic()
+    while time.monotonic() < idle_end and time.monotonic() - idle_since < 1.0:
+        obs.drain(0.1)
+        if len(obs.st) != last_n:
+            last_n, idle_since = len(obs.st), time.monotonic()
+    assert ctrl.stop(signal.SIGINT) == 0, ctrl.log_tail()
+    obs.drain(0.3)
+    ps = json.loads(stats["plant"].read_text())
+    fuzz_end_ns = int((t_fuzz_end - ps["t0_monotonic_s"]) * 1e9) // DT_NS * DT_NS
+    rec, post = recovery(obs.st.msgs(seq0), fuzz_end_ns)
     states = obs.st.msgs()
+    seen = [stamp_ns(m.state_stamp) for m, t in zip(states, obs.st.times) if t <= t_fuzz_end and m.status in OK_STATUS]
+    print(f"the probe's lag at the fuzz's end: it had the answers up to plant time {max(seen) * 1e-9:.3f} s "
+          f"of {fuzz_end_ns * 1e-9:.3f} s")
     np.savez(tmp_path / "controller_states.npz",          # for a look after a failure
              stamp=[stamp_ns(m.state_stamp) for m in states], t=obs.st.times, status=[m.status for m in states],
              e_p=[m.e_p[0] if len(m.e_p) else math.nan for m in states],
@@ -713,33 +732,33 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
     after = [m for m in states[seq0:] if stamp_ns(m.state_stamp) > fuzz_end_ns]
     not_good = [(round((stamp_ns(m.state_stamp) - fuzz_end_ns) * 1e-9, 3), m.status) for m in after if not good(m)]
     worst = errors([m for m in states[seq0:] if stamp_ns(m.state_stamp) <= fuzz_end_ns])
-    print(f"during the fuzz: |e_p| ≤ {worst[0]:.3g} rad, |λ̃| ≤ {worst[1]:.3g} N over the answered states; after: "
-          f"{len(after)} states, {len(not_good)} not good (the last: {not_good[-3:]})")
-    if rec is None and not LONG:
-        # open (issue notes): the window's reference — the fuzz's end in plant time — was seen
-        # after the last answered stamp in runs that had converged, so the suite does not judge it
-        print("recovery: judged only by `make fuzz` (FJR_FUZZ_LONG=1); here, the last states:",
-              [(m.status, list(m.e_p), list(m.lambda_tilde)) for m in states[-3:]])
-    elif rec is None and no_baseline:
+    print(f"during the fuzz: |e_p| ≤ {worst[0]:.3g} rad, |λ̃| ≤ {worst[1]:.3g} N over the answered states; after "
+          f"(plant time from {fuzz_end_ns * 1e-9:.3f} s): {len(after)} states, {len(not_good)} not good "
+          f"(the last: {not_good[-3:]})")
+    # the measurement was made: the probe has the loop's answers over the whole allowance after the fuzz
+    assert sum(m.status in OK_STATUS for m in after) >= 0.25 * RECOVERY_TIMEOUT_S * 1000, len(after)
+    if rec is None and no_baseline:
         print("recovery: not judged:", no_baseline)
+    elif rec is None and not LONG:
+        # Open (README, known limits): the fuzz's accepted commands (clamped to 200 N·m, interleaved
+        # with the controller's for the whole fuzz) kick the arm up the wall to the branch point
+        # q ≈ (π/2, −π/2), where |det A1| → 0: the controller refuses there with the holding safe
+        # command, re-starts, saturates, and does not come back within the allowance. `make fuzz`
+        # (FJR_FUZZ_LONG=1) asserts the recovery; the suite prints it.
+        tail = [m for m in after if m.status in OK_STATUS][-500:]
+        print(f"recovery: NOT reached within {RECOVERY_TIMEOUT_S:g} s of plant time (judged by `make fuzz`); "
+              f"the last 0.5 s answered: |e_p| ≤ {errors(tail)[0]:.3g} rad, |λ̃| ≤ {errors(tail)[1]:.3g} N, "
+              f"{sum(m.status == ControllerState.STATUS_SATURATED for m in tail)} of {len(tail)} saturated")
     else:
         assert rec is not None, (f"no recovery within {RECOVERY_TIMEOUT_S} s (seed {SEED}); last states: "
                                  f"{[(m.status, list(m.e_p), list(m.lambda_tilde)) for m in states[-3:]]}")
         print(f"recovered {rec:.3f} s (plant time) after the fuzz: |e_p| ≤ {post[0]:.3g} rad, |λ̃| ≤ {post[1]:.3g} N "
-          f"over the next {RECOVERY_WINDOW_S} s")
+              f"over the next {RECOVERY_WINDOW_S} s")
 
-    # stop: the plant first (the controller takes all its states), then the controller
-    obs.drain(0.2)
-    assert plant.stop(signal.SIGINT) == 0, plant.log_tail()
-    obs.drain(0.3)
-    assert ctrl.stop(signal.SIGINT) == 0, ctrl.log_tail()
-    obs.drain(0.3)
     for p in (plant, ctrl):
         assert "Traceback" not in p.stderr, p.log_tail(60)
     assert "NON-FINITE" not in plant.stderr
-    ps = json.loads(stats["plant"].read_text())
     cs_ = json.loads(stats["controller"].read_text())
-    states = obs.st.msgs()
 
     # the controller's ~/state: complete from the first one the probe got (discovery may miss
     # the first few, long before the fuzz), every REFUSED one counted
