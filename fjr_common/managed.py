@@ -9,6 +9,9 @@ logged when managed). ``managed: false`` configures and activates at once
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.task import Future
 
@@ -41,6 +44,17 @@ class ManagedLoopNode(LifecycleNode):
 
     def _configure(self) -> None:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def stats(self) -> dict:  # pragma: no cover - interface
+        """The loop's counts and timing (written to ``stats_path`` at exit)."""
+        raise NotImplementedError
+
+    def write_stats(self) -> None:
+        """:meth:`stats` as JSON to ``stats_path`` (if set; folders created)."""
+        path = self.values["stats_path"]
+        if path:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(json.dumps(self.stats(), indent=2) + "\n")
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         try:

@@ -15,11 +15,9 @@ from __future__ import annotations
 
 import array
 import collections
-import json
 import math
 import sys
 import time
-from pathlib import Path
 
 import casadi as cs
 import numpy as np
@@ -649,12 +647,6 @@ class ControllerNode(ManagedLoopNode):
                 "compute_mean_us": self._compute_sum / self._answered * 1e6 if self._answered else None,
                 "compute_max_us": self._compute_max * 1e6, "answer_latency": pct,
                 "loop": self.values["loop"], "wakeups": self.loop.wakeups, "taken": self.loop.taken}
-
-    def write_stats(self) -> None:
-        path = self.values["stats_path"]
-        if path:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(json.dumps(self.stats(), indent=2) + "\n")
 
     def summary(self) -> str:
         mean = self._compute_sum / self._answered if self._answered else math.nan

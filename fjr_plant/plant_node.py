@@ -15,11 +15,9 @@ specified in docs/interfaces.md.
 from __future__ import annotations
 
 import array
-import json
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -522,12 +520,6 @@ class PlantNode(ManagedLoopNode):
                 # (time.monotonic() in any process here): plant time of a wall instant, for tests
                 "t0_monotonic_s": None if math.isnan(self._t0) else self._t0,
                 "wakeups": self.loop.wakeups, "taken": self.loop.taken}
-
-    def write_stats(self) -> None:
-        path = self.values["stats_path"]
-        if path:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(json.dumps(self.stats(), indent=2) + "\n")
 
     def summary(self) -> str:
         sim = self.plant.sim
