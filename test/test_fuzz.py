@@ -71,8 +71,11 @@ and ≥ invalid sent − commands dropped before a take (keep-last-10 queue).
 Both: no crash (exit code 0 on SIGINT, no traceback), zero non-finite torques (every
 controller command — each is the τ of one non-STALE ``~/state``, by ``commands_published``
 — and every applied torque in ``constraint_state``), and the
-loop converging afterwards: measured in plant time from the end of the fuzz to the first
-``RECOVERY_WINDOW_S`` of answered states all under ``E_P_MAX``/``LAMBDA_TILDE_MAX``.
+loop converging afterwards: measured in plant time from the end of the fuzz (mapped by the
+plant's own clock, ``t0_monotonic_s``) to the first ``RECOVERY_WINDOW_S`` of answered states
+all under ``E_P_MAX``/``LAMBDA_TILDE_MAX``, over everything the loop answered (the probe
+lags the loop by seconds, so the plant is stopped and the probe drained first). The suite
+asserts the measurement and prints the recovery; ``make fuzz`` asserts it (open: README).
 
 The realtime loop's own health (late ticks, deadline misses, in-time answers) is *not* a
 criterion: the machine is shared. But "converging afterwards" needs a loop that converges
