@@ -21,6 +21,7 @@ import signal
 import socket
 import sys
 import time
+from array import array
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -65,6 +66,10 @@ RECORDER_SCHEMA = Schema("recorder", [
           choices=SINKS),
     Param("url", "string", DEFAULT_URL, "gRPC url of the viewer for 'connect' (rerun+http://host:port/proxy)."),
     Param("path", "string", "out/run.rrd", "The .rrd file for 'save' (folders are created)."),
+    Param("rrd_footer", "bool", False, "'save': end the .rrd with Rerun's footer, a manifest of every chunk, "
+          "which the file sink keeps in memory until the file is closed (≈ 1.3 kB a chunk, one chunk per entity "
+          "per flush: ≈ 40 MB/min at 1 kHz with flush_period_s 0.1, measured). Off: that index is not kept; the "
+          "file is still a valid .rrd (readers scan it whole) and `rerun rrd optimize` can add the footer afterwards."),
     Param("application_id", "string", "fjr", "Rerun application id."),
     Param("connect_timeout_s", "double", 1.0, "'connect': TCP reachability check of url's host:port.",
           min=0.01, max=60.0, unit="s"),
@@ -155,7 +160,7 @@ def open_recording(v: dict, blueprint) -> rr.RecordingStream:
     for kind in kinds:
         if kind == "save":
             try:
-                sinks.append(rr.FileSink(str(path)))
+                sinks.append(rr.FileSink(str(path), write_footer=v["rrd_footer"]))
             except Exception as e:  # noqa: BLE001
                 raise ParameterError(f"recorder: parameter 'path': cannot write {str(path)!r}: {e}") from None
         else:
@@ -189,7 +194,7 @@ class RecorderNode(Node):
         self._q2d = None
         self._lamd = None
         self._stats = bool(v["stats_path"])
-        self._lag: dict[str, list] = {k: [] for k in TOPICS}
+        self._lag: dict[str, array] = {k: array("q") for k in TOPICS}   # 8 bytes a message (stats only)
         self._flush_s: list[float] = []
         self._stamps: dict[str, list[int]] = {}     # topic → [first, last] stamp (stats only)
         self._closed = False
