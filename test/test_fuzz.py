@@ -73,9 +73,8 @@ controller command — each is the τ of one non-STALE ``~/state``, by ``command
 — and every applied torque in ``constraint_state``), and the
 loop converging afterwards: measured in plant time from the end of the fuzz (mapped by the
 plant's own clock, ``t0_monotonic_s``) to the first ``RECOVERY_WINDOW_S`` of answered states
-all under ``E_P_MAX``/``LAMBDA_TILDE_MAX``, over everything the loop answered (the probe
-lags the loop by seconds, so the plant is stopped and the probe drained first). The suite
-asserts the measurement and prints the recovery; ``make fuzz`` asserts it (open: README).
+all under ``E_P_MAX``/``LAMBDA_TILDE_MAX``, over everything the loop answered (taken by an
+observer node in its own thread; the plant is stopped and the observer drained first).
 
 The realtime loop's own health (late ticks, deadline misses, in-time answers) is *not* a
 criterion: the machine is shared. But "converging afterwards" needs a loop that converges
@@ -122,7 +121,6 @@ from hypothesis import strategies as st  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
 from fjr.msg import ConstraintState, ControllerState  # noqa: E402
-from fjr_common.cdr import parse_float64_multiarray  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension  # noqa: E402
@@ -346,12 +344,12 @@ class RawRecorder:
     """Every message of one topic as bytes with its receive time (time.monotonic); decoded on
     demand (the probe shares 2 busy cores with the loop: a typed subscription costs more)."""
 
-    def __init__(self, probe, msg_type, topic: str, depth: int = 100_000):
+    def __init__(self, node, msg_type, topic: str, depth: int = 100_000):
         self.msg_type = msg_type
         self.raw: list[bytes] = []
         self.times: list[float] = []
         self._decoded: list = []
-        probe.node.create_subscription(msg_type, topic, self._on, depth, raw=True)
+        node.create_subscription(msg_type, topic, self._on, depth, raw=True)
 
     def _on(self, raw):
         self.times.append(time.monotonic())
@@ -374,12 +372,38 @@ class RawRecorder:
 
 
 class Observer:
-    """The probe's subscriptions (raw) and the plant-time estimate."""
+    """The loop's constraint_state and ~/state (raw), taken by a node of its own in a thread of
+    its own: the test's thread is busy publishing the bursts, and a probe that took only between
+    them lagged the loop by 15–25 s and missed half of ~/state (the publishers keep 10 s)."""
 
     def __init__(self, probe):
+        import threading
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
         self.probe = probe
-        self.cs = RawRecorder(probe, ConstraintState, "constraint_state")
-        self.st = RawRecorder(probe, ControllerState, "controller/state")
+        self.node = rclpy.create_node("fuzz_observer", context=probe.context)
+        self.cs = RawRecorder(self.node, ConstraintState, "constraint_state")
+        self.st = RawRecorder(self.node, ControllerState, "controller/state")
+        self._executor = SingleThreadedExecutor(context=probe.context)
+        self._executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name="fuzz_observer", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - the context shut down at the test's end
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._executor.remove_node(self.node)
+        self.node.destroy_node()
 
     def snapshot(self) -> tuple[JointState, WrenchStamped]:
         """The plant's latest joint state and wrench (subscribed only for this: the fuzz publishes there)."""
@@ -701,11 +725,10 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
     print("cases:", json.dumps(dict(sorted(fuzzer.kinds.items()))))
     assert fuzzer.sent["controller"] >= PER_NODE and fuzzer.sent["plant"] >= PER_NODE, fuzzer.sent
 
-    # recovery, in plant time from the end of the fuzz. The probe (normal scheduling, beside two
-    # SCHED_FIFO nodes on two cores) receives the loop's messages late — seconds behind by the
-    # fuzz's end — so the loop runs on for the whole recovery allowance first, then the plant is
-    # stopped, the probe takes everything still on its way, and the recovery is judged on all of
-    # it, with the fuzz's end mapped to plant time by the plant's own clock (t0_monotonic_s).
+    # recovery, in plant time from the end of the fuzz: the loop runs on for the whole allowance,
+    # then the plant is stopped, the observer takes everything still on its way, and the recovery
+    # is judged on all of it, the fuzz's end mapped to plant time by the plant's own clock
+    # (t0_monotonic_s) rather than by the arrival of the observer's messages.
     end = time.monotonic() + RECOVERY_TIMEOUT_S + RECOVERY_WINDOW_S + 1.0
     while time.monotonic() < end and ctrl.running() and plant.running():
         obs.drain(0.25)
@@ -720,12 +743,13 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
             last_n, idle_since = len(obs.st), time.monotonic()
     assert ctrl.stop(signal.SIGINT) == 0, ctrl.log_tail()
     obs.drain(0.3)
+    obs.close()
     ps = json.loads(stats["plant"].read_text())
     fuzz_end_ns = int((t_fuzz_end - ps["t0_monotonic_s"]) * 1e9) // DT_NS * DT_NS
     rec, post = recovery(obs.st.msgs(seq0), fuzz_end_ns)
     states = obs.st.msgs()
     seen = [stamp_ns(m.state_stamp) for m, t in zip(states, obs.st.times) if t <= t_fuzz_end and m.status in OK_STATUS]
-    print(f"the probe's lag at the fuzz's end: it had the answers up to plant time {max(seen) * 1e-9:.3f} s "
+    print(f"the observer's lag at the fuzz's end: it had the answers up to plant time {max(seen) * 1e-9:.3f} s "
           f"of {fuzz_end_ns * 1e-9:.3f} s")
     np.savez(tmp_path / "controller_states.npz",          # for a look after a failure
              stamp=[stamp_ns(m.state_stamp) for m in states], t=obs.st.times, status=[m.status for m in states],
@@ -742,16 +766,6 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
     assert sum(m.status in OK_STATUS for m in after) >= 0.25 * RECOVERY_TIMEOUT_S * 1000, len(after)
     if rec is None and no_baseline:
         print("recovery: not judged:", no_baseline)
-    elif rec is None and not LONG:
-        # Open (README, known limits): the fuzz's accepted commands (clamped to 200 N·m, interleaved
-        # with the controller's for the whole fuzz) kick the arm up the wall to the branch point
-        # q ≈ (π/2, −π/2), where |det A1| → 0: the controller refuses there with the holding safe
-        # command, re-starts, saturates, and does not come back within the allowance. `make fuzz`
-        # (FJR_FUZZ_LONG=1) asserts the recovery; the suite prints it.
-        tail = [m for m in after if m.status in OK_STATUS][-500:]
-        print(f"recovery: NOT reached within {RECOVERY_TIMEOUT_S:g} s of plant time (judged by `make fuzz`); "
-              f"the last 0.5 s answered: |e_p| ≤ {errors(tail)[0]:.3g} rad, |λ̃| ≤ {errors(tail)[1]:.3g} N, "
-              f"{sum(m.status == ControllerState.STATUS_SATURATED for m in tail)} of {len(tail)} saturated")
     else:
         assert rec is not None, (f"no recovery within {RECOVERY_TIMEOUT_S} s (seed {SEED}); last states: "
                                  f"{[(m.status, list(m.e_p), list(m.lambda_tilde)) for m in states[-3:]]}")
@@ -763,15 +777,20 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
     assert "NON-FINITE" not in plant.stderr
     cs_ = json.loads(stats["controller"].read_text())
 
-    # the controller's ~/state: complete from the first one the probe got (discovery may miss
-    # the first few, long before the fuzz), every REFUSED one counted
+    # the controller's ~/state, in order. The observer may miss some (on a loaded machine it can
+    # fall more than the publishers' 10 s behind: keep-last 10 000 overwrites what it had not
+    # taken); the counting checks run over consecutive pairs.
     seqs = [m.sequence for m in states]
     missed = (seqs[-1] - seqs[0] + 1) - len(seqs)
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), f"the probe missed {missed} ~/state messages"
+    assert all(a < b for a, b in zip(seqs, seqs[1:])), "~/state out of order or repeated"
+    pairs = [(a, b) for a, b in zip(states, states[1:]) if b.sequence == a.sequence + 1]
+    print(f"the observer has {len(states)} ~/state messages of {len(states) + missed} (missed {missed}, overwritten "
+          f"while the observer lagged); {len(pairs)} consecutive pairs checked")
+    assert len(pairs) >= 0.5 * len(states), f"the probe missed {missed} ~/state messages: too few to check"
     assert 0 < seq0 < len(states)
     # zero non-finite torques: every command is the τ of a non-STALE ~/state (one each, by
     # commands_published), all finite; every applied torque finite
-    for a, b in zip(states, states[1:]):
+    for a, b in pairs:
         assert b.commands_published - a.commands_published == (b.status != ControllerState.STATUS_STALE), \
             f"a command without its ~/state or a state without its command at {b.sequence}"
     # the controller's count at its exit: ≥ the last state the probe saw (the probe stops listening first)
@@ -783,15 +802,18 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
     print(f"{cs_['commands_published']} controller commands ({len(with_cmd)} with their ~/state seen), all finite; "
           f"{len(cs_msgs)} plant states, "
           f"applied torques all finite")
-    for a, b in zip(states, states[1:]):
+    for a, b in pairs:
         d = b.refused_states - a.refused_states
         assert d >= (1 if b.status == ControllerState.STATUS_REFUSED else 0), \
             f"a refusal not counted in refused_states: {a.sequence}→{b.sequence}"
     # the controller's count at its exit: ≥ the last state the probe saw (it may refuse after that)
     assert states[-1].refused_states <= cs_["refused"]
     # the stamps it answered: never back, never > max_stamp_step_s ahead, but at a counted re-start
-    last, jumps = None, []
+    last, jumps, prev = None, [], None
     for m in states:
+        if prev is not None and m.sequence != prev + 1:
+            last = None                              # a gap the probe missed: no pair to judge across
+        prev = m.sequence
         if m.status in OK_STATUS:
             ns = stamp_ns(m.state_stamp)
             if last is not None and not (last <= ns <= last + MAX_STAMP_STEP_NS):
