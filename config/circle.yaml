@@ -17,16 +17,6 @@
 # named improvements (start blend, limits, nominal_acceleration: reference) and its open
 # parameters, unchanged — none needed retuning for the circle.
 
-# The robot description (fjr_plant/description.py), read by plant, controller and recorder:
-# the paper's arm (schema defaults) on the circle, known exactly (Assumption 2).
-/**:
-  ros__parameters:
-    constraint:
-      kind: circle                       # ours: σ = s (r² − |x − c|²)/(2r), constraint.py
-      center: [1.5, 0.0]                 # m; the rim passes through the wall's (1, 0)
-      radius: 0.5                        # m; curvature 2 /m
-      side: outside                      # the robot outside the disc, pressing inward (see above)
-      dependent_joints: [1]              # the elbow, as the paper's
 /**/plant:
   ros__parameters:
     timing_mode: lockstep                # bit-for-bit repeatable closed loop
@@ -52,3 +42,16 @@
       blend_time_s: 1.0
     torque_limit: [200.0, 200.0]         # N·m
     torque_rate_limit: [20000.0, 20000.0]  # N·m/s
+
+# The robot description (fjr_plant/description.py), read by plant, controller and recorder:
+# the paper's arm (schema defaults) on the circle, known exactly (Assumption 2).
+# Last on purpose: rcl keeps `-p name:=value` overrides under `/**` and applies the sections in
+# file order, so a `/**` section above the node sections would let them override `-p`.
+/**:
+  ros__parameters:
+    constraint:
+      kind: circle                       # ours: σ = s (r² − |x − c|²)/(2r), constraint.py
+      center: [1.5, 0.0]                 # m; the rim passes through the wall's (1, 0)
+      radius: 0.5                        # m; curvature 2 /m
+      side: outside                      # the robot outside the disc, pressing inward (see above)
+      dependent_joints: [1]              # the elbow, as the paper's

@@ -8,21 +8,6 @@
 # fjr_plant/plant_config.py (PLANT_SCHEMA), which also gives units and ranges.
 # fjr_common.params.load_yaml_section reads this same file for the offline tools.
 
-# The robot description (fjr_plant/description.py): one section read by every node — plant,
-# controller and recorder (`/**` matches any node name). The constraint is known exactly
-# (the paper's Assumption 2), and so are the link lengths.
-/**:
-  ros__parameters:
-    joint_names: [shoulder, elbow]                        # paper §4: two links (names ours)
-    rotor_joint_names: [shoulder_rotor, elbow_rotor]      # ours: names of the two rotors
-    link_lengths: [1.0, 1.0]                              # paper §4: a1 = a2 = 1 (m)
-    gravity: 9.8                                          # paper §4: g = 9.8 m/s²
-    constraint:
-      kind: line                                          # paper §4: the constraint x = 1 is a line
-      normal_angle: 0.0                                   # paper §4: normal along +x (the wall x = 1)
-      offset: 1.0                                         # paper §4: x = 1 (m)
-      dependent_joints: [1]                               # paper §4: q1 (dependent) is the elbow, q2 the shoulder (control_law.md §1)
-
 # The plant: the true robot (masses, stiffness, rotor inertia), its start and its timing.
 /**/plant:
   ros__parameters:
@@ -82,3 +67,20 @@
         phase: [0.0]                                      # paper §4: no phase
     start:
       blend_time_s: 0.0                                   # paper §4: the raw start (a step of the references at t = 0)
+
+# The robot description (fjr_plant/description.py): one section read by every node — plant,
+# controller and recorder (`/**` matches any node name). The constraint is known exactly
+# (the paper's Assumption 2), and so are the link lengths.
+# Last on purpose: rcl keeps `-p name:=value` overrides under `/**` and applies the sections in
+# file order, so a `/**` section above the node sections would let them override `-p`.
+/**:
+  ros__parameters:
+    joint_names: [shoulder, elbow]                        # paper §4: two links (names ours)
+    rotor_joint_names: [shoulder_rotor, elbow_rotor]      # ours: names of the two rotors
+    link_lengths: [1.0, 1.0]                              # paper §4: a1 = a2 = 1 (m)
+    gravity: 9.8                                          # paper §4: g = 9.8 m/s²
+    constraint:
+      kind: line                                          # paper §4: the constraint x = 1 is a line
+      normal_angle: 0.0                                   # paper §4: normal along +x (the wall x = 1)
+      offset: 1.0                                         # paper §4: x = 1 (m)
+      dependent_joints: [1]                               # paper §4: q1 (dependent) is the elbow, q2 the shoulder (control_law.md §1)

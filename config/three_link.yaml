@@ -31,18 +31,6 @@
 # (tuned.yaml with an elbow mass of 0.3 kg instead of 1 diverges).
 # Measured (fjr-sim sampled, 10 s): [5,10] s max|e_p| 5.2e-3 rad, max|λ̃| 1.9e-2 N, peak |τ|
 # 21.5 N·m, TV 6.1 / 2.2 / 1.3 N·m/s (the 200 N·m limit engages in the first 45 ms only).
-# The robot description (fjr_plant/description.py), read by plant, controller and recorder.
-/**:
-  ros__parameters:
-    joint_names: [shoulder, elbow, wrist]
-    rotor_joint_names: [shoulder_rotor, elbow_rotor, wrist_rotor]
-    link_lengths: [0.8, 0.6, 0.4]               # m
-    gravity: 9.8
-    constraint:
-      kind: line
-      normal_angle: 0.0                         # the paper's wall x = 1
-      offset: 1.0
-      dependent_joints: [1]                     # the elbow (see above)
 /**/plant:
   ros__parameters:
     timing_mode: lockstep                       # bit-for-bit repeatable closed loop
@@ -105,3 +93,18 @@
     pdpi_kd: [10.0, 10.0]
     pdpi_rotor_kp: [20.0, 20.0, 20.0]
     pdpi_rotor_kd: [5.0, 5.0, 5.0]
+
+# The robot description (fjr_plant/description.py), read by plant, controller and recorder.
+# Last on purpose: rcl keeps `-p name:=value` overrides under `/**` and applies the sections in
+# file order, so a `/**` section above the node sections would let them override `-p`.
+/**:
+  ros__parameters:
+    joint_names: [shoulder, elbow, wrist]
+    rotor_joint_names: [shoulder_rotor, elbow_rotor, wrist_rotor]
+    link_lengths: [0.8, 0.6, 0.4]               # m
+    gravity: 9.8
+    constraint:
+      kind: line
+      normal_angle: 0.0                         # the paper's wall x = 1
+      offset: 1.0
+      dependent_joints: [1]                     # the elbow (see above)

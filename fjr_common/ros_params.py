@@ -195,3 +195,22 @@ def check_yaml_syntax(argv: list[str], where: str) -> None:
             pos = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
             problem = getattr(e, "problem", None) or first_line(e)
             raise ParameterError(f"{where}: malformed YAML in parameter file '{path}': {problem}{pos}") from None
+        warn_wildcard_order(path)
+
+
+def warn_wildcard_order(path) -> None:
+    """Warn when a parameter file's ``/**`` section comes before a node section: rcl keeps the
+    command line's ``-p`` overrides under ``/**`` too and applies sections in file order, so such
+    a node section silently wins over ``-p`` (the robot description's ``/**`` goes last)."""
+    import yaml
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            keys = [str(k) for k in (yaml.safe_load(fh) or {})]
+    except (OSError, yaml.YAMLError, AttributeError, TypeError):
+        return
+    wild = [i for i, k in enumerate(keys) if k.strip("/") == "**"]
+    if wild and any(k.strip("/") != "**" for k in keys[wild[0] + 1:]):
+        print(f"fjr: warning: parameter file '{path}': its '/**' section comes before "
+              f"'{keys[wild[0] + 1]}': rcl then lets that section override the command line's -p values "
+              "for its parameters; put the '/**' section last", file=sys.stderr)

@@ -19,6 +19,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -177,3 +178,37 @@ def test_a_new_surface_is_one_class(tmp_path):
     assert r["sigma"] < 1e-12, r
     rim = np.array(r["rim"])                              # traced from σ alone (Surface.trace)
     assert r["n_rim"] > 50 and np.allclose(((rim[:, 0] - 2.0) / 1.0) ** 2 + (rim[:, 1] / 1.5) ** 2, 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_the_description_section_comes_last(path):
+    """rcl keeps -p overrides under /** and applies sections in file order: a /** section
+    above a node section would let that section override -p (found by test_plant_node's
+    realtime tests, whose -p rate_hz was silently ignored)."""
+    keys = [str(k).strip("/") for k in yaml.safe_load(path.read_text())]
+    assert "**" not in keys[:-1], keys
+
+
+def test_command_line_overrides_win_and_a_wildcard_first_is_warned(ros_domain, tmp_path, launch_node):
+    _recorder_schema()
+    # paper.yaml sets rate_hz and timing_mode in the plant's section: -p wins
+    plant = launch_node("plant", "--ros-args", "--params-file", str(CONFIG / "paper.yaml"), "-p",
+                        "timing_mode:=realtime", "-p", "rate_hz:=250.0", "-p", "start_after_subscribers:=0",
+                        "-p", "duration_s:=0.02", name="plant")
+    assert plant.wait(60) == 0, plant.log_tail()
+    assert "realtime at 250 Hz" in plant.stderr + plant.stdout, plant.log_tail()
+    assert "warning" not in plant.stderr, plant.log_tail()
+    # the same file with /** first: the start warns, naming the fix
+    text = (CONFIG / "paper.yaml").read_text()
+    i = text.index("/**:\n")
+    flipped = tmp_path / "flipped.yaml"
+    flipped.write_text(text[i:] + "\n" + text[:i])
+    bad = launch_node("plant", "--ros-args", "--params-file", str(flipped), "-p", "start_after_subscribers:=0",
+                      "-p", "duration_s:=0.02", "-p", "timing_mode:=realtime", name="flipped")
+    end = time.monotonic() + 60
+    while time.monotonic() < end and " at 1000 Hz" not in bad.stderr + bad.stdout:
+        time.sleep(0.1)
+    # rcl's order: the file's lockstep won over -p timing_mode:=realtime (so it does not end by itself)
+    assert "lockstep at 1000 Hz" in bad.stderr + bad.stdout, bad.log_tail()
+    assert "its '/**' section comes before '/**/plant'" in bad.stderr and "put the '/**' section last" in bad.stderr
+    assert bad.stop(signal.SIGINT) == 0, bad.log_tail()
