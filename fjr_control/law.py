@@ -18,6 +18,7 @@ from __future__ import annotations
 # second Lie derivative grow much larger and its code generation is slower to build
 import casadi as cs
 import numpy as np
+from scipy.linalg import expm
 
 from fjr_plant.codegen import compile_function
 from fjr_plant.constraint import Partition
@@ -118,7 +119,7 @@ class SmoothSlidingModeLaw:
         self._Lambda_lambda = th["Lambda_lambda"].copy()
         self._filter_h = None                     # advance_filter's coefficients for this h
         self._omega_f = np.full(self.m, float(force_filter_omega(th)[0]))
-        self._zeta_h = None                       # advance_zeta's matrices for this h
+        self._zeta_by_h: dict = {}                # advance_zeta's (Φ, Γ) per row, by h
 
     def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float, zeta=None) -> dict:
         if self.n_zeta:
@@ -155,9 +156,11 @@ class SmoothSlidingModeLaw:
         Per row, ζ̇ = ω (S − I) ζ + ω e1 λ with S the shift; ζ(t+h) = Φ ζ + Γ λ from the
         matrix exponential of the augmented system, computed once per h."""
         m, r = self.m, self.n_zeta // self.m
-        if h != self._zeta_h:
-            from scipy.linalg import expm          # local: once per distinct h
-            self._Phi, self._Gam = [], []
+        mats = self._zeta_by_h.get(h)
+        if mats is None:
+            # expm is imported with this module: a first import here cost 0.2–0.5 s inside one
+            # control period — the 130–160 ms stall of every realtime run (controller compute max)
+            Phi, Gam = [], []
             for i in range(m):
                 w = float(self._omega_f[i])
                 A = np.zeros((r + 1, r + 1))
@@ -165,11 +168,14 @@ class SmoothSlidingModeLaw:
                     A[j, j] = -w
                     A[j, j - 1 if j else r] = w    # ζ(j−1) feeds ζj; λ (index r) feeds ζ1
                 E = expm(A * h)
-                self._Phi.append(E[:r, :r])
-                self._Gam.append(E[:r, r])
-            self._zeta_h = h
+                Phi.append(E[:r, :r])
+                Gam.append(E[:r, r])
+            if len(self._zeta_by_h) >= 64:         # stamp differences are few (k periods); bound it anyway
+                self._zeta_by_h.clear()
+            mats = self._zeta_by_h[h] = (Phi, Gam)
+        Phi, Gam = mats
         out = np.empty_like(zeta)
         for i in range(m):
             z = zeta[i::m]                          # row i's (ζ1, ζ2, ζ3): layout (ζ1 rows, ζ2 rows, …)
-            out[i::m] = self._Phi[i] @ z + self._Gam[i] * lam[i]
+            out[i::m] = Phi[i] @ z + Gam[i] * lam[i]
         return out
