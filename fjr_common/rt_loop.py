@@ -32,6 +32,7 @@ __all__ = ["HotPath", "Loop", "LOOP_STYLES", "Publishing", "apply_realtime", "fr
 LOOP_STYLES = ("waitset", "executor")
 HOUSEKEEPING_PERIOD_S = 0.02      # parameter services & timers served at most this often (waitset)
 RT_CPU_LIMIT_S = 0.5              # RLIMIT_RTTIME: a SCHED_FIFO thread that runs this long without blocking gets SIGXCPU
+_RT_LIMIT_US = int(RT_CPU_LIMIT_S * 1e6)
 
 
 class HotPath(CallbackGroup):
@@ -220,22 +221,36 @@ def apply_realtime(priority: int, cpus: list[int] | tuple[int, ...] = ()) -> str
     PermissionError/OSError with the reason (the caller reports it).
     """
     done = []
-    tids = [int(t) for t in os.listdir("/proc/self/task")]
     if cpus:
-        for tid in tids:
+        for tid in _threads():
             os.sched_setaffinity(tid, set(cpus))
         done.append(f"CPUs {sorted(set(cpus))}")
     if priority > 0:
-        limit = int(RT_CPU_LIMIT_S * 1e6)
-        resource.setrlimit(resource.RLIMIT_RTTIME, (limit, limit + 2_000_000))
+        resource.setrlimit(resource.RLIMIT_RTTIME, (_RT_LIMIT_US, _RT_LIMIT_US + 2_000_000))
         signal.signal(signal.SIGXCPU, _drop_realtime)
         global _rt_priority
         _rt_priority = priority
-        param = os.sched_param(priority)
-        for tid in tids:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
-        done.append(f"SCHED_FIFO {priority} on {len(tids)} threads")
+        count = _schedule_all(os.SCHED_FIFO, priority, strict=True)
+        done.append(f"SCHED_FIFO {priority} on {count} threads")
     return ", ".join(done) or "default scheduling"
+
+
+def _threads() -> list[int]:
+    return [int(t) for t in os.listdir("/proc/self/task")]
+
+
+def _schedule_all(policy: int, priority: int, *, strict: bool = False) -> int:
+    """Every thread of this process to ``policy`` at ``priority``; the number of threads. With
+    ``strict`` a refusal is raised (start-up), else a thread that is gone or refuses is skipped."""
+    tids = _threads()
+    param = os.sched_param(priority)
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, policy, param)
+        except OSError:
+            if strict:
+                raise
+    return len(tids)
 
 
 #: Set while the loop has lost its real-time priority (SIGXCPU): the nodes report it.
@@ -252,11 +267,7 @@ def restore_realtime() -> None:
     global realtime_dropped
     if realtime_dropped and time.monotonic() - _dropped_at >= RT_RESTORE_AFTER_S:
         realtime_dropped = False
-        for tid in (int(t) for t in os.listdir("/proc/self/task")):
-            try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(_rt_priority))
-            except OSError:
-                pass
+        _schedule_all(os.SCHED_FIFO, _rt_priority)
         # The kernel counts RLIMIT_RTTIME per thread until the thread wakes up from a sleep *as a
         # real-time thread*, and it raised the soft limit by 1 s with each SIGXCPU. A loop kept
         # busy by a flood (never sleeping while dropped) went on from its old count, and after
@@ -264,9 +275,8 @@ def restore_realtime() -> None:
         # now under SCHED_FIFO (the count restarts at the wake-up; the other threads block on their
         # own), then put the soft limit back.
         time.sleep(1e-4)
-        limit = int(RT_CPU_LIMIT_S * 1e6)
         try:
-            resource.setrlimit(resource.RLIMIT_RTTIME, (limit, resource.getrlimit(resource.RLIMIT_RTTIME)[1]))
+            resource.setrlimit(resource.RLIMIT_RTTIME, (_RT_LIMIT_US, resource.getrlimit(resource.RLIMIT_RTTIME)[1]))
         except (OSError, ValueError):
             pass
 
@@ -279,11 +289,7 @@ def _drop_realtime(signum, frame) -> None:
     global realtime_dropped, _dropped_at
     realtime_dropped = True
     _dropped_at = time.monotonic()
-    for tid in (int(t) for t in os.listdir("/proc/self/task")):
-        try:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
+    _schedule_all(os.SCHED_OTHER, 0)
     os.write(2, b"fjr: real-time priority dropped: a thread ran 0.5 s without blocking (SIGXCPU); "
                 b"normal scheduling for 2 s\n")
 
@@ -296,11 +302,7 @@ def leave_realtime() -> None:
     if not _rt_priority:
         return
     signal.signal(signal.SIGXCPU, signal.SIG_IGN)
-    for tid in (int(t) for t in os.listdir("/proc/self/task")):
-        try:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
+    _schedule_all(os.SCHED_OTHER, 0)
 
 
 def freeze_gc() -> None:
