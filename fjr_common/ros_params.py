@@ -187,7 +187,7 @@ def check_yaml_syntax(argv: list[str], where: str) -> None:
             continue
         try:
             with open(path, encoding="utf-8") as fh:
-                yaml.safe_load(fh)
+                doc = yaml.safe_load(fh)
         except OSError as e:
             raise ParameterError(f"{where}: cannot read parameter file '{path}': {e.strerror}") from None
         except yaml.YAMLError as e:
@@ -195,20 +195,17 @@ def check_yaml_syntax(argv: list[str], where: str) -> None:
             pos = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
             problem = getattr(e, "problem", None) or first_line(e)
             raise ParameterError(f"{where}: malformed YAML in parameter file '{path}': {problem}{pos}") from None
-        warn_wildcard_order(path)
+        warn_wildcard_order(path, doc)
 
 
-def warn_wildcard_order(path) -> None:
+def warn_wildcard_order(path, doc) -> None:
     """Warn when a parameter file's ``/**`` section comes before a node section: rcl keeps the
     command line's ``-p`` overrides under ``/**`` too and applies sections in file order, so such
-    a node section silently wins over ``-p`` (the robot description's ``/**`` goes last)."""
-    import yaml
-
-    try:
-        with open(path, encoding="utf-8") as fh:
-            keys = [str(k) for k in (yaml.safe_load(fh) or {})]
-    except (OSError, yaml.YAMLError, AttributeError, TypeError):
+    a node section silently wins over ``-p`` (the robot description's ``/**`` goes last).
+    ``doc`` is the file as parsed (not a mapping: nothing to say; rcl reports it)."""
+    if not isinstance(doc, dict):
         return
+    keys = [str(k) for k in doc]
     wild = [i for i, k in enumerate(keys) if k.strip("/") == "**"]
     if wild and any(k.strip("/") != "**" for k in keys[wild[0] + 1:]):
         print(f"fjr: warning: parameter file '{path}': its '/**' section comes before "
