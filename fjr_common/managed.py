@@ -56,6 +56,22 @@ class ManagedLoopNode(LifecycleNode):
             Path(path).parent.mkdir(parents=True, exist_ok=True)
             Path(path).write_text(json.dumps(self.stats(), indent=2) + "\n")
 
+    def _release(self, publishers, what: str) -> TransitionCallbackReturn:
+        """A lifecycle cleanup: the hot-path subscriptions and ``publishers`` destroyed."""
+        self.loop.unsubscribe_all()
+        for pub in publishers:
+            if pub is not None:
+                self.destroy_publisher(pub)
+        self._configured = False
+        self.get_logger().info(f"cleaned up: {what} released")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        self._active = False
+        if not self.done.done():
+            self.done.set_result(0)
+        return TransitionCallbackReturn.SUCCESS
+
     def on_configure(self, state) -> TransitionCallbackReturn:
         try:
             self._configure()

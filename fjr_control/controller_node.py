@@ -33,8 +33,7 @@ from fjr_common import diagnostics as diag
 from fjr_common import rt_loop
 from fjr_common.managed import ManagedLoopNode, TransitionCallbackReturn
 from fjr_common.params import ParameterError
-from fjr_common.ros_params import plain
-from fjr_common.ros_params import EXIT_BAD_PARAMETERS, run_node
+from fjr_common.ros_params import EXIT_BAD_PARAMETERS, plain, run_node
 from fjr_plant.codegen import CompiledFunction, compile_function
 from fjr_plant.model import FlexibleJointRobot
 
@@ -127,20 +126,12 @@ class ControllerNode(ManagedLoopNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
-        self.loop.unsubscribe_all()
-        for pub in (self._cmd_pub, self._state_pub):
-            self.destroy_publisher(pub)
-        self._configured = False
-        self.get_logger().info("cleaned up: law, subscriptions and publishers released")
-        return TransitionCallbackReturn.SUCCESS
+        return self._release((self._cmd_pub, self._state_pub), "law, subscriptions and publishers")
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
         if self._active and self.sc.started:
             self._publish_safe(self.sc.last_ns or 0, STALE)
-        self._active = False
-        if not self.done.done():
-            self.done.set_result(0)
-        return TransitionCallbackReturn.SUCCESS
+        return super().on_shutdown(state)
 
     def _configure(self) -> None:
         """Build the law from the parameters, the messages, publishers and subscriptions."""
@@ -157,12 +148,9 @@ class ControllerNode(ManagedLoopNode):
         self._lam_out, self._cond_out, self._sigma_out = self._lam_f.outputs
         self._ind = list(ctrl.partition.independent)
         self._finite = np.zeros(3 * n + k + m, dtype=bool)
-        # plausibility bounds of X = (q, q̇2, q_m, q̇_m, λ); λ is bounded through max_abs_force
-        P, V = v["max_abs_joint_position"], v["max_abs_joint_velocity"]
-        self._meas_bound = np.array([P] * n + [V] * k + [P] * n + [V] * n + [np.inf] * m)
+        self._meas_bound = np.zeros(3 * n + k + m)
         self._abs_meas = np.zeros(3 * n + k + m)
-        self._max_force = v["max_abs_force"]
-        self._max_step_ns = round(v["max_stamp_step_s"] * 1e9)
+        self._set_bounds(v)
         self._stamp_refused_since: float | None = None
         self._refused_stamps: collections.deque = collections.deque(maxlen=RESTART_STAMPS)
         self._restarts = 0
@@ -590,7 +578,7 @@ class ControllerNode(ManagedLoopNode):
         th = ctrl.layout.unpack(ctrl.law.theta)
         keep = {"Lambda_lambda", "alpha", "start.blend_time_s", *ctrl.layout.START_FIELDS}
         for key, value in law_parameters(v, ctrl.partition).items():
-            if key in th and key not in keep:
+            if key not in keep:
                 th[key] = value
                 ctrl.theta_base[key] = value
         ctrl.law.set_parameters(ctrl.layout.pack(**th), nominal_parameters(v, ctrl.robot))
@@ -601,6 +589,11 @@ class ControllerNode(ManagedLoopNode):
         ctrl.torque_rate_limit = np.asarray(v["torque_rate_limit"], float)
         ctrl.__post_init__()                     # the limit's precomputed bounds
         self.values = ctrl.values = v
+        self._set_bounds(v)
+
+    def _set_bounds(self, v: dict) -> None:
+        """The plausibility bounds of X = (q, q̇2, q_m, q̇_m, λ) (λ: through max_abs_force) and of
+        the stamp step, from the parameters (at configure, and when they are set live)."""
         P, V = v["max_abs_joint_position"], v["max_abs_joint_velocity"]
         n, k, m = self.n, self.n - self.m, self.m
         self._meas_bound[:] = [P] * n + [V] * k + [P] * n + [V] * n + [np.inf] * m

@@ -89,19 +89,8 @@ class PlantNode(ManagedLoopNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
-        self.loop.unsubscribe_all()
-        for pub in (self._wrench_pub, self._js_pub, self._cs_pub, self._clock_pub):
-            if pub is not None:
-                self.destroy_publisher(pub)
-        self._configured = False
-        self.get_logger().info("cleaned up: the simulation, publishers and subscription released")
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_shutdown(self, state) -> TransitionCallbackReturn:
-        self._active = False
-        if not self.done.done():
-            self.done.set_result(0)
-        return TransitionCallbackReturn.SUCCESS
+        return self._release((self._wrench_pub, self._js_pub, self._cs_pub, self._clock_pub),
+                             "the simulation, publishers and subscription")
 
     def _configure(self) -> None:
         """Build the simulation from the parameters, its messages, publishers and subscription."""
@@ -396,7 +385,6 @@ class PlantNode(ManagedLoopNode):
         one state. After command_timeout_periods without a valid command the safe torque
         is in force until the next one."""
         loop, dt, sim = self.loop, self.dt, self.plant.sim
-        t0 = self._t0
         timeout = self.values["command_timeout_periods"]
         final = self._final_step
         while not self.done.done() and loop.ok() and self._active:
