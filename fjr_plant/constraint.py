@@ -232,14 +232,13 @@ class CircleConstraint(Constraint):
 #: The shapes, by ``constraint.kind``. A new shape: its class (σ, parameters,
 #: params_from_values) and one entry here; schemas, nodes and drawings follow.
 KINDS = {"line": LineConstraint, "circle": CircleConstraint}
-_KINDS = KINDS
 
 
 def make_constraint(kind: str) -> Constraint:
     try:
-        return _KINDS[kind]()
+        return KINDS[kind]()
     except KeyError:
-        raise ValueError(f"unknown constraint kind {kind!r}; known: {sorted(_KINDS)}") from None
+        raise ValueError(f"unknown constraint kind {kind!r}; known: {sorted(KINDS)}") from None
 
 
 def constraint_parameters() -> list[Param]:
