@@ -32,7 +32,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 __all__ = ["now_ns", "Timer", "time_calls", "time_repeats", "summarize", "timer_overhead_ns",
-           "env_info", "write_results", "RESULTS_DIR", "fmt_ns"]
+           "env_info", "host_speed", "write_results", "RESULTS_DIR", "fmt_ns"]
 
 BENCH_DIR = Path(__file__).resolve().parent
 REPO = BENCH_DIR.parent
@@ -139,6 +139,26 @@ def _version(mod: str) -> str | None:
     return getattr(m, "__version__", None)
 
 
+def host_speed() -> dict:
+    """Two facts that say how fast this host is for our kind of work, comparable between hosts:
+    the cost of one clock read (``time.perf_counter_ns``, median of 20 runs of 10⁵) and the
+    wall time of a fixed pure-Python loop (10⁷ iterations of ``s += i``, best of 3)."""
+    reads = []
+    for _ in range(20):
+        t0 = time.perf_counter_ns()
+        for _ in range(100_000):
+            time.perf_counter_ns()
+        reads.append((time.perf_counter_ns() - t0) / 100_000)
+    loops = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        s = 0
+        for i in range(10_000_000):
+            s += i
+        loops.append(time.perf_counter() - t0)
+    return {"clock_read_ns": float(np.median(reads)), "python_loop_1e7_s": min(loops)}
+
+
 def env_info() -> dict:
     """Where and when the figures were measured."""
     cc = os.environ.get("CC") or "cc"
@@ -166,6 +186,7 @@ def env_info() -> dict:
         "git_dirty": bool(dirty) if dirty is not None else None,
         "env": {k: os.environ.get(k) for k in _ENV_VARS},
         "timer_overhead_ns": timer_overhead_ns(),
+        "host_speed": host_speed(),
     }
 
 

@@ -122,7 +122,9 @@ def run_node(name: str, argv: list[str], make_node) -> int:
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
     from .rt_loop import apply_realtime, freeze_gc, leave_realtime
+    from .threads import blas_threads, limit_numeric_threads
 
+    limit_numeric_threads()      # a second line of defence: the executables do it before numpy loads
     try:
         check_yaml_syntax(argv, name)
         rclpy.init(args=argv)  # installs rclpy's SIGINT and SIGTERM handlers
@@ -142,7 +144,8 @@ def run_node(name: str, argv: list[str], make_node) -> int:
             raise ParameterError(f"{name}: parameter '{which}': cannot set it ({e.strerror or e}); "
                                  "real-time scheduling needs root or CAP_SYS_NICE") from None
         freeze_gc()
-        node.get_logger().info(f"loop '{v['loop']}', {how}, gc frozen after start-up")
+        node.get_logger().info(f"loop '{v['loop']}', {how}, gc frozen after start-up, "
+                               f"{blas_threads() or 'no'} BLAS thread(s)")
         node.spin()
         failure = getattr(node, "failure", None)
         if failure is not None:
