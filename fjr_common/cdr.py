@@ -160,6 +160,15 @@ class _Reader:
         return sec * 1_000_000_000 + nsec
 
 
+def header_stamp_ns(data: bytes) -> int:
+    """The ``header.stamp`` of any message that starts with a std_msgs/Header, in ns, without
+    decoding the rest (a recorder that logs a fraction of what it writes)."""
+    if len(data) < 12 or data[1] != 1:
+        raise CdrError("not little-endian CDR with a header")
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
 class JointStateReader:
     """Parse sensor_msgs/JointState bytes: (stamp ns, names, position, velocity, effort).
 

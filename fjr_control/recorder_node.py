@@ -38,6 +38,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from fjr.msg import ConstraintState, ControllerState
+from fjr_common.cdr import CdrError, header_stamp_ns, parse_float64_multiarray
+from fjr_common.interfaces import parse_stamp_label
 from fjr_common.params import Param, ParameterError, Schema
 from fjr_plant.description import ROBOT_DESCRIPTION, check_robot_description
 from fjr_common.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
@@ -78,8 +80,12 @@ RECORDER_SCHEMA = Schema("recorder", [
           unit="m/N"),
     Param("deflection_scale", "double", 1.0, "Rotor ticks: angle to their link = this × (q_m − q).",
           min=0.0, max=1000.0),
-    Param("arm_every_n", "int", 10, "Draw the arm every N joint states (0: never); time series get every "
-          "message.", min=0, max=1_000_000),
+    Param("live_rate_hz", "double", 100.0, "Rerun is fed at most this many messages per second per topic "
+          "(by stamp; commands by arrival), what a viewer needs; every message still goes into the bag, raw, and "
+          "`fjr-report` makes the full-rate .rrd from it after the run. 0 = every message (≈ 0.4 cores at 1 kHz "
+          "on this host kind, measured).", min=0.0, max=1e6, unit="Hz"),
+    Param("arm_every_n", "int", 3, "Draw the arm every N joint states fed to Rerun (0: never): ≈ 33 Hz at "
+          "live_rate_hz 100.", min=0, max=1_000_000),
     Param("flush_period_s", "double", 0.1, "Wall-clock period of sending buffered rows to Rerun.",
           min=0.005, max=10.0, unit="s"),
     Param("queue_depth", "int", 10000, "Depth of every (reliable, keep-last) subscription: 10 s at 1 kHz, "
@@ -197,6 +203,10 @@ class RecorderNode(Node):
         self._lag: dict[str, array] = {k: array("q") for k in TOPICS}   # 8 bytes a message (stats only)
         self._flush_s: list[float] = []
         self._stamps: dict[str, list[int]] = {}     # topic → [first, last] stamp (stats only)
+        rate = v["live_rate_hz"]
+        self._live_ns = round(1e9 / rate) if rate > 0 else 0     # Rerun: one message per this, per topic
+        self._live_next = dict.fromkeys(TOPICS, -(2 ** 62))
+        self.live_logged = dict.fromkeys(TOPICS, 0)
         self._closed = False
 
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=v["queue_depth"],
@@ -240,13 +250,31 @@ class RecorderNode(Node):
             + (f" and the bag {v['bag_path']}" if self.bag else "") + f" (loop '{v['loop']}')")
 
     def _raw(self, key: str, handler):
-        """The subscription callback: the serialized message into the bag, then decoded to Rerun."""
+        """The subscription callback: the serialized message into the bag (every one), counted; decoded
+        into Rerun when due (live_rate_hz). The plant's and the controller's own state messages are
+        always decoded: their counters say what was published (missed())."""
         typ = self.types[key]
+        stamped = key != "commands"              # a command's stamp is its layout label
+        always = key in ("constraint_state", "controller_state")
+        live = self._live_ns
 
         def on_message(data: bytes, info) -> None:
             if self.bag is not None:
                 self.bag.write(self._bag_topic[key], data, info["received_timestamp"], info["source_timestamp"])
-            handler(deserialize_message(data, typ))
+            try:   # the stamp without decoding: the header's, or a command's label (the state it answers)
+                t = header_stamp_ns(data) if stamped else parse_stamp_label(parse_float64_multiarray(data)[0])
+            except CdrError as e:
+                return self._refuse(key, e)
+            index = self.counts[key]
+            x = t if t is not None else time.monotonic_ns()   # an unlabelled command: thinned by arrival
+            t = self._received(key, t)
+            nxt = self._live_next[key]
+            due = not live or x >= nxt or x < nxt - live      # due, or the stamps went back (a restarted plant)
+            if due:
+                self._live_next[key] = x + live
+                self.live_logged[key] += 1
+            if due or always:
+                handler(deserialize_message(data, typ), t, index, due)
         return on_message
 
     def spin_once(self, timeout: float) -> int:
@@ -268,11 +296,10 @@ class RecorderNode(Node):
                 self.get_logger().info(f"'{sub.topic_name}': publisher matched")
 
     # -- callbacks -----------------------------------------------------------------------
-    def _received(self, key: str, stamp) -> int:
+    def _received(self, key: str, t: int | None) -> int:
         self.counts[key] += 1
-        if stamp is None:
+        if t is None:
             return self.log.last_state_t_ns
-        t = stamp_ns(stamp.sec, stamp.nanosec)
         if self._stats:
             self._lag[key].append(time.time_ns() - t)
             self._stamps.setdefault(key, [t, t])[1] = t
@@ -295,13 +322,12 @@ class RecorderNode(Node):
             self._warned = now
             self.get_logger().warning(f"'{key}': message not logged ({err}); {self.refused[key]} so far")
 
-    def _on_joint_states(self, msg: JointState) -> None:
-        t = self._received("joint_states", msg.header.stamp)
+    def _on_joint_states(self, msg: JointState, t: int, index: int, live: bool) -> None:
         try:
             self.log.joint_state(t, msg.position, msg.velocity, msg.effort, msg.name)
         except ValueError as e:
             return self._refuse("joint_states", e)
-        if self._arm_every and (self.counts["joint_states"] - 1) % self._arm_every == 0:
+        if self._arm_every and (self.live_logged["joint_states"] - 1) % self._arm_every == 0:
             idx = self._arm_index.get(tuple(msg.name))
             if idx is None:
                 names = list(msg.name)
@@ -313,29 +339,28 @@ class RecorderNode(Node):
                 n = self.geo.n
                 self.log.arm(t, pos[:n], pos[n:], self._force, self._q2d, self._lamd)
 
-    def _on_wrench(self, msg: WrenchStamped) -> None:
-        t = self._received("contact_wrench", msg.header.stamp)
+    def _on_wrench(self, msg: WrenchStamped, t: int, index: int, live: bool) -> None:
         self._force = (msg.wrench.force.x, msg.wrench.force.y)
         self.log.wrench(t, self._force)
 
-    def _on_constraint(self, msg: ConstraintState) -> None:
-        t = self._received("constraint_state", msg.header.stamp)
-        self._first.setdefault("plant", msg.sequence)
-        self._last["plant"] = msg.sequence
-        self.log.constraint(t, msg.multipliers, msg.residual, msg.velocity_residual, msg.applied_torque,
-                            {"refused_commands": msg.refused_commands, "command_timeouts": msg.command_timeouts,
-                             "safe_torque_active": float(msg.safe_torque_active)})
+    def _on_constraint(self, msg: ConstraintState, t: int, index: int, live: bool) -> None:
+        self._first.setdefault("plant", (msg.sequence, msg.states_published))
+        self._last["plant"] = (msg.sequence, msg.states_published)
+        if live:
+            self.log.constraint(t, msg.multipliers, msg.residual, msg.velocity_residual, msg.applied_torque,
+                                {"refused_commands": msg.refused_commands, "command_timeouts": msg.command_timeouts,
+                                 "safe_torque_active": float(msg.safe_torque_active)})
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        index = self.counts["commands"]
-        t = self._received("commands", None)
+    def _on_command(self, msg: Float64MultiArray, t: int, index: int, live: bool) -> None:
         if len(msg.data) == 0:
             return self._refuse("commands", ValueError("empty command"))
+        # t: the stamp of the state it answers (its label, docs/interfaces.md), else the latest state's
         self.log.command(t, index, msg.data)
 
-    def _on_controller_state(self, msg: ControllerState) -> None:
-        t = self._received("controller_state", msg.header.stamp)
+    def _on_controller_state(self, msg: ControllerState, t: int, index: int, live: bool) -> None:
         self._last["controller"] = (msg.commands_published, msg.sequence + 1)
+        if not live:
+            return
         fields = {f: getattr(msg, f) for f in CONTROLLER_ARRAY_FIELDS}
         if not len(fields["q2d_dot"]):            # a ControllerState without it: derived (rerun_log)
             del fields["q2d_dot"]
@@ -362,10 +387,12 @@ class RecorderNode(Node):
         publishers' start; a publisher restarted mid-run starts its counts again."""
         out = {}
         if "plant" in self._last:
-            span = self._last["plant"] + 1
-            for k in ("joint_states", "contact_wrench", "constraint_state"):
+            (cs_seq, states), (cs_first, states_first) = self._last["plant"], self._first["plant"]
+            for k, span, first in (("joint_states", states, states_first - 1),
+                                   ("contact_wrench", states, states_first - 1),
+                                   ("constraint_state", cs_seq + 1, cs_first)):
                 out[k] = {"published": span, "received": self.counts[k], "missed": span - self.counts[k],
-                          "first_sequence": self._first["plant"]}
+                          "first_sequence": first}
         if "controller" in self._last:
             commands, states = self._last["controller"]
             out["commands"] = {"published": commands, "received": self.counts["commands"],
@@ -420,6 +447,7 @@ class RecorderNode(Node):
                "flushes": int(f.size), "flush_total_s": float(f.sum()),
                "flush_max_ms": float(f.max() * 1e3) if f.size else None,
                "values_logged": self.log.values_logged, "missed": self.missed(),
+               "live_logged": self.live_logged, "live_rate_hz": self.values["live_rate_hz"],
                "bag": {"path": self.values["bag_path"], "counts": self.bag.counts} if self.bag else None,
                "loop": self.values["loop"], "wakeups": self.loop.wakeups,
                "first_last_stamp_ns": self._stamps}
@@ -439,6 +467,8 @@ def run(args: list[str] | None = None) -> int:
     def on_signal(signum, _frame):
         signals.append(signum)
 
+    from fjr_common.threads import limit_numeric_threads
+    limit_numeric_threads()
     argv = sys.argv if args is None else args
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -31,6 +31,7 @@ from fjr.msg import ConstraintState
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, run_node
 from fjr_common import diagnostics as diag
 from fjr_common import rt_loop
+from fjr_common.threads import blas_threads
 from fjr_common.managed import ManagedLoopNode, TransitionCallbackReturn
 from fjr_common.cdr import CdrError, JointStateWriter, WrenchStampedWriter, parse_float64_multiarray
 from fjr_common.interfaces import parse_stamp_label
@@ -46,6 +47,8 @@ PUBLISHER_DEPTH = 10000       # state publishers (reliable); /clock too. Deep wr
 COMMAND_DEPTH = 10            # effort_controller/commands subscription (reliable)
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused commands
 SUBSCRIBER_POLL_S = 0.02      # how often to look for subscribers before state 0
+REALTIME_OBSERVE_EVERY_N = 10   # observe_every_n 0 (auto) in realtime: constraint_state every 10th state
+EVENT_LOG_PERIOD_S = 1.0      # at most one INFO/WARN per this many seconds about command outages
 FINAL_ACK_TIMEOUT_S = 10.0    # at the end, wait at most this long for every state to be acked: a
                               # starved observer still takes from the writer's history (seen: 395 lost with 1 s)
 
@@ -105,6 +108,11 @@ class PlantNode(ManagedLoopNode):
         self._max_abs_torque = v["max_abs_torque"]
         self._final_step = (math.ceil(v["duration_s"] * v["rate_hz"] - 1e-9)
                             if v["duration_s"] > 0 else None)
+        self._observe_every = v["observe_every_n"] or (1 if self.lockstep else REALTIME_OBSERVE_EVERY_N)
+        self._cs_published = 0
+        self._cs_events = (-1, -1, None)     # refused, timeouts, safe torque at the last constraint_state
+        self._outage_log = -math.inf         # the last command-outage log line (throttled)
+        self._outages_unlogged = 0
 
         # Views of the simulator's state (sim.step writes sim.x in place).
         x = sim.x
@@ -260,7 +268,7 @@ class PlantNode(ManagedLoopNode):
                 self._cmd_k = k_cur
                 if self._timed_out:
                     self._timed_out = False
-                    self.get_logger().info(f"commands are back at t = {self._k * self.dt:.3f} s")
+                    self._log_outage(f"commands are back at t = {self._k * self.dt:.3f} s", warn=False)
             else:
                 self._tau[:] = self.plant.safe_torque()
                 self._safe_active = True
@@ -313,17 +321,6 @@ class PlantNode(ManagedLoopNode):
         ns = sim.steps * self._dt_ns
         self._js.set_stamp(ns)
         self._wrench.set_stamp(ns)
-        self._cs_lam[:] = lam
-        self._cs_sigma[:] = sigma
-        self._cs_sigma_dot[:] = sigma_dot
-        self._cs_tau[:] = self._tau
-        cs = self._cs
-        cs.refused_commands = self._refused
-        cs.command_timeouts = self._timeouts
-        cs.late_ticks = self._late_ticks
-        cs.skipped_states = self._skipped
-        cs.safe_torque_active = self._safe_active
-        cs.sequence = self._published
         np.maximum(self._max_sigma, np.abs(sigma, out=self._tmp_m), out=self._max_sigma)
         np.maximum(self._max_sigma_dot, np.abs(sigma_dot, out=self._tmp_m), out=self._max_sigma_dot)
         if self._clock_pub is not None:
@@ -331,15 +328,34 @@ class PlantNode(ManagedLoopNode):
         # the wrench first: a controller woken by the joint state finds its wrench already there
         self._pub.publish(self._wrench_pub, self._wrench.bytes())
         self._pub.publish(self._js_pub, self._js.bytes())
-        self._pub.publish(self._cs_pub, cs)
         self._published += 1
+        final = self._final_step is not None and sim.steps >= self._final_step
+        events = (self._refused, self._timeouts, self._safe_active)
+        if final or events != self._cs_events or self._published % self._observe_every == 1 % self._observe_every:
+            # observability after the hot path: every observe_every_n-th state, each change of the
+            # command's fate (refused, timed out, safe torque on/off), and the last state
+            self._cs_events = events
+            self._cs_lam[:] = lam
+            self._cs_sigma[:] = sigma
+            self._cs_sigma_dot[:] = sigma_dot
+            self._cs_tau[:] = self._tau
+            cs = self._cs
+            cs.refused_commands = self._refused
+            cs.command_timeouts = self._timeouts
+            cs.late_ticks = self._late_ticks
+            cs.skipped_states = self._skipped
+            cs.safe_torque_active = self._safe_active
+            cs.sequence = self._cs_published
+            cs.states_published = self._published
+            self._pub.publish(self._cs_pub, cs)
+            self._cs_published += 1
         if self._stats and self._started:
             done_at = time.monotonic()
             self._lateness.append(done_at - (self._t0 + sim.steps * self.dt))
             if self._last_pub is not None:
                 self._period_s.append(done_at - self._last_pub)
             self._last_pub = done_at
-        if self._final_step is not None and sim.steps >= self._final_step:
+        if final:
             self._finish()
         elif self.lockstep:
             self._awaiting = True
@@ -430,9 +446,23 @@ class PlantNode(ManagedLoopNode):
             self._timeouts += 1
             self._safe_active = True
             self._tau[:] = self.plant.safe_torque()
-            self.get_logger().warning(
-                f"no valid command for {sim.steps - self._cmd_k} periods (command_timeout_periods "
-                f"{timeout}): the safe torque '{self.values['safe_torque']}' until one arrives")
+            self._log_outage(f"no valid command for {sim.steps - self._cmd_k} periods (command_timeout_periods "
+                             f"{timeout}): the safe torque '{self.values['safe_torque']}' until one arrives "
+                             f"(timeout #{self._timeouts})")
+
+    def _log_outage(self, text: str, *, warn: bool = True) -> None:
+        """Command outages and their ends, logged at most once per EVENT_LOG_PERIOD_S (each log call
+        costs the loop ≈ 0.1 ms: rclpy's logger looks up its caller), the others counted in the next line."""
+        now = time.monotonic()
+        if now - self._outage_log < EVENT_LOG_PERIOD_S:
+            self._outages_unlogged += 1
+            return
+        more, self._outages_unlogged, self._outage_log = self._outages_unlogged, 0, now
+        text += f" ({more} more outage event(s) since the last line)" if more else ""
+        if warn:                             # two call sites: rclpy's logger keeps one severity per site
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
 
     def _spin_lockstep(self) -> None:
         """One period per answered state (from the command callback); on a timeout of
@@ -498,6 +528,8 @@ class PlantNode(ManagedLoopNode):
         on_time = int((lat <= self.dt).sum()) if lat.size else None
         return {"timing_mode": self.values["timing_mode"], "loop": self.values["loop"],
                 "rate_hz": self.values["rate_hz"], "states_published": self._published, "states_due": due,
+                "constraint_states_published": self._cs_published, "observe_every_n": self._observe_every,
+                "blas_threads": blas_threads(),
                 "states_on_time": on_time, "late_ticks": self._late_ticks, "skipped_states": self._skipped,
                 "commands_received": self._commands, "commands_answered_in_time": self._in_time,
                 "refused": self._refused, "timeouts": self._timeouts, "ignored": self._ignored,

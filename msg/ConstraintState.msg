@@ -2,8 +2,11 @@
 # Sign convention: sigma(q) >= 0 on the robot's side of the surface, sigma = 0 on it;
 # multipliers > 0 means the end effector presses on the surface (control_law.md §1).
 std_msgs/Header header
-# index of this state among those published (0, 1, 2, ...): an observer counts what it missed
+# index of this message among the constraint_state messages published (0, 1, 2, ...), and the
+# joint states (= contact wrenches) published so far including this state's: an observer counts
+# what it missed. In realtime this topic carries every observe_every_n-th state (and the last).
 uint64 sequence
+uint64 states_published
 
 # lambda, the constraint multipliers (N for a surface constraint), one per constraint row
 float64[] multipliers

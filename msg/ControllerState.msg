@@ -6,6 +6,8 @@ uint8 STATUS_WAITING = 1
 uint8 STATUS_REFUSED = 2
 uint8 STATUS_STALE = 3
 uint8 STATUS_SATURATED = 4
+# the supervisor gave up (repeated re-starts): safe command sent, no answer until re-activated
+uint8 STATUS_STOPPED = 5
 
 std_msgs/Header header
 # index of this message among the ~/state messages published (0, 1, 2, ...), and the commands
@@ -41,3 +43,5 @@ uint64 answered_states
 uint64 refused_states
 uint64 stale_events
 uint64 deadline_misses
+# re-starts of the law from the measured state (tracking lost, an input gap, a new time base)
+uint64 restarts

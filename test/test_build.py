@@ -46,6 +46,7 @@ def test_constraint_state_fields():
     assert ConstraintState.get_fields_and_field_types() == {
         "header": "std_msgs/Header",
         "sequence": "uint64",
+        "states_published": "uint64",
         "multipliers": "sequence<double>",
         "residual": "sequence<double>",
         "velocity_residual": "sequence<double>",
@@ -69,7 +70,7 @@ def test_controller_state_fields_and_constants():
     for name in ("rho", "v3", "compute_time_s"):
         assert fields[name] == "double", name
     for name in ("sequence", "commands_published", "answered_states", "refused_states", "stale_events",
-                 "deadline_misses"):
+                 "deadline_misses", "restarts"):
         assert fields[name] == "uint64", name
     assert fields["header"] == "std_msgs/Header"
     assert fields["state_stamp"] == "builtin_interfaces/Time"
@@ -77,7 +78,7 @@ def test_controller_state_fields_and_constants():
 
     assert (ControllerState.STATUS_OK, ControllerState.STATUS_WAITING,
             ControllerState.STATUS_REFUSED, ControllerState.STATUS_STALE,
-            ControllerState.STATUS_SATURATED) == (0, 1, 2, 3, 4)
+            ControllerState.STATUS_SATURATED, ControllerState.STATUS_STOPPED) == (0, 1, 2, 3, 4, 5)
 
 
 def _filled_constraint_state():

@@ -90,7 +90,8 @@ def plant_args(**overrides) -> list[str]:
 
 def controller_args(**overrides) -> list[str]:
     """The controller against a realtime plant: stamps are wall-clock sim time, no /clock."""
-    return ros_args(**{"use_sim_time": "false", "realtime_priority": RT_PRIORITY, **overrides})
+    # every answer's ~/state (observe_every_n 1): the faults are judged state by state
+    return ros_args(**{"use_sim_time": "false", "realtime_priority": RT_PRIORITY, "observe_every_n": 1, **overrides})
 
 
 def stamp_ns(msg) -> int:

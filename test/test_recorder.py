@@ -129,9 +129,10 @@ def _stamp(msg_stamp, t_ns: int) -> None:
 def make_messages(s: dict, state_stamp_ns: int):
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
     from fjr.msg import ConstraintState, ControllerState
+    from fjr_common.interfaces import command_stamp_label
 
     js = JointState(name=NAMES, position=s["position"], velocity=s["velocity"], effort=s["effort"])
     _stamp(js.header.stamp, s["t_ns"])
@@ -144,6 +145,8 @@ def make_messages(s: dict, state_stamp_ns: int):
                          safe_torque_active=s["safe_torque_active"])
     _stamp(cs.header.stamp, s["t_ns"])
     cmd = Float64MultiArray(data=s["command"])
+    cmd.layout.dim = [MultiArrayDimension(label=command_stamp_label(s["t_ns"]), size=len(s["command"]),
+                                          stride=len(s["command"]))]
     ctl = ControllerState(**s["ctl"])
     _stamp(ctl.header.stamp, s["t_ns"])
     _stamp(ctl.state_stamp, state_stamp_ns)
@@ -190,7 +193,9 @@ class SyntheticPublisher:
 
 
 def recorder_args(path: Path, *extra: str) -> list[str]:
-    return ["--ros-args", "-p", "sink:=save", "-p", f"path:={path}", *extra]
+    """Rerun fed every message (live_rate_hz 0), as these tests check it; the thinned live stream
+    of the default is tested on its own (test_live_stream_is_thinned_and_the_bag_is_whole)."""
+    return ["--ros-args", "-p", "sink:=save", "-p", f"path:={path}", "-p", "live_rate_hz:=0.0", *extra]
 
 
 def received_counts(text: str) -> dict[str, int]:
@@ -237,7 +242,8 @@ def test_bag_holds_every_message_read_by_an_independent_reader(live_run):
         summary = reader.get_summary()
         schemas = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
         decoded: dict[str, list] = {}
-        for _schema, channel, _message, msg in reader.iter_decoded_messages():
+        # in write order (= per topic the order taken): equal receive stamps may tie in log-time order
+        for _schema, channel, _message, msg in reader.iter_decoded_messages(log_time_order=False):
             decoded.setdefault(channel.topic, []).append(msg)
     assert schemas == {"/joint_states": "sensor_msgs/msg/JointState",
                        "/contact_wrench": "geometry_msgs/msg/WrenchStamped",
@@ -260,7 +266,7 @@ def test_bag_holds_every_message_read_by_an_independent_reader(live_run):
 # --------------------------------------------------------------------------- live recording
 def test_every_message_recorded_with_its_values(live_run):
     assert live_run["code"] == 0, live_run["proc"].log_tail()
-    assert live_run["rate"] > 400, f"publisher too slow: {live_run['rate']:.0f} Hz"
+    print(f"\nsynthetic publisher: {live_run['rate']:.0f} Hz")    # a figure of the host, not a check
     rrd = read_rrd(live_run["rrd"])
     samples = [sample(i) for i in range(N)]
     expected = [expected_series(s) for s in samples]
@@ -281,20 +287,50 @@ def test_every_message_recorded_with_its_values(live_run):
         np.testing.assert_array_equal([e["v"][j] for j in order], [s["command"][k] for s in samples])
         t_cmd = np.array([e["t"][j] for j in order])
         assert np.all(np.diff(t_cmd) >= 0), "command sim_time must follow the joint states"
-        assert set(t_cmd) <= set(stamps)
-        assert np.max(np.abs(t_cmd - np.array(stamps))) <= 50_000_000   # within 50 ms of its state
+        assert list(t_cmd) == stamps               # each on its state's stamp (its label), on any host
     # q2d_dot: the ControllerState's own field, every message
     e = rrd["/controller/state/q2d_dot/shoulder"]
     assert e["rows"] == N
     for t, v in by_time(e).items():
         assert v == samples[(t - T0_NS) // 1_000_000]["ctl"]["q2d_dot"][0]
-    # the arm: every 10th joint state (default arm_every_n)
-    assert rrd["/arm/links"]["rows"] == N // 10
+    # the arm: every 3rd joint state fed to Rerun (default arm_every_n)
+    assert rrd["/arm/links"]["rows"] == -(-N // 3)
     assert rrd["/arm/surface"]["static"] and rrd["/arm"]["static"]
     # the recorder's own counts at exit agree
     counts = received_counts(live_run["log"])
     assert counts == {"joint_states": N, "contact_wrench": N, "constraint_state": N,
                       "effort_controller/commands": N, "controller/state": N}, counts
+
+
+def test_live_stream_is_thinned_and_the_bag_is_whole(ros_domain, ros_env, tmp_path):
+    """The default recorder feeds Rerun at live_rate_hz (100 Hz by stamp per topic; the plant's and the
+    controller's state messages are decoded for their counters all the same) and writes every message to
+    the bag: N messages at 1 ms stamps → one in ten logged, N in the bag, none missed."""
+    rrd, bag, stats = tmp_path / "thin.rrd", tmp_path / "thin.mcap", tmp_path / "stats.json"
+    rec = NodeProcess("recorder", ["--ros-args", "-p", "sink:=save", "-p", f"path:={rrd}", "-p", f"bag_path:={bag}",
+                                   "-p", f"stats_path:={stats}"], env=ros_env, log_dir=tmp_path, name="recorder")
+    probe = RosProbe(ros_domain, "thin_publisher")
+    try:
+        pub = SyntheticPublisher(probe)
+        pub.wait_matched()
+        time.sleep(0.3)  # let every endpoint pair finish matching
+        pub.publish(N)
+        from rclpy.duration import Duration
+        assert all(p.wait_for_all_acked(Duration(seconds=60)) for p in pub.pubs)   # all in its reader's queue
+        code = rec.stop(signal.SIGINT, timeout=15)
+    finally:
+        rec.stop(signal.SIGKILL)
+        probe.close()
+    assert code == 0, rec.log_tail()
+    st = json.loads(stats.read_text())
+    assert st["bag"]["counts"] == {t: N for t in st["bag"]["counts"]} and len(st["bag"]["counts"]) == 5
+    assert st["counts"] == {k: N for k in st["counts"]}
+    assert st["live_logged"] == {k: N // 10 for k in st["counts"]}    # stamps (commands: labels) 0, 10, 20, … ms
+    got = read_rrd(rrd)
+    assert got["/joint_states/position/shoulder"]["rows"] == N // 10
+    assert got["/controller/state/v3"]["rows"] == N // 10
+    assert got["/effort_controller/commands/elbow_rotor"]["rows"] == N // 10
+    assert sorted(by_time(got["/joint_states/position/shoulder"])) == [sample(i)["t_ns"] for i in range(0, N, 10)]
 
 
 def test_entity_layout_and_blueprint(live_run):
@@ -569,7 +605,7 @@ def test_connect_and_save_both_get_every_message(ros_domain, tmp_path, launch_no
                 time.sleep(0.1)
         rec = launch_node("recorder", "--ros-args", "-p", "sink:=connect+save", "-p",
                           f"url:=rerun+http://127.0.0.1:{port}/proxy", "-p", f"path:={tmp_path}/own.rrd",
-                          name="recorder")
+                          "-p", "live_rate_hz:=0.0", name="recorder")
         probe = RosProbe(ros_domain, "connect_publisher")
         pub = SyntheticPublisher(probe)
         pub.wait_matched()
