@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -89,7 +90,12 @@ def row(s: dict) -> dict:
     rec = (s.get("stats") or {}).get("recorder") or {}
     missed = {k: m["missed"] for k, m in rec.get("missed", {}).items()}
     procs = s.get("processes", {})
+    ctrl = (s.get("stats") or {}).get("controller") or {}
+    diverged = not (w.get("max_abs_position_error_rad") or 9) < 0.1
+    stops = ctrl.get("supervisor_stops") or 0
     return {"ok": s.get("ok"), "problems": s.get("problems"),
+            "outcome": "safe stop" if stops else ("diverged" if diverged else "held"),
+            "supervisor_stops": stops, "restarts": ctrl.get("restarts"), "restart_causes": ctrl.get("restart_causes"),
             "max_abs_position_error_rad": w.get("max_abs_position_error_rad"),
             "max_abs_force_error_N": w.get("max_abs_force_error_N"),
             "torque_total_variation_Nm_per_s": w.get("torque_total_variation_Nm_per_s"),
@@ -134,6 +140,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--priorities", default="10,0", help="SCHED_FIFO priorities to run (0 = none)")
+    ap.add_argument("--cpus", default="", help="confine every process to these CPUs, e.g. '0' (taskset -c 0: "
+                    "the emulation of a host twice as slow); default: all")
     ap.add_argument("--name", default="realtime", help="results file name (bench/results/<name>.json)")
     ap.add_argument("--soak", action="store_true", help="one long run (--seconds, SCHED_FIFO 10): memory slope, "
                     "constraint drift, late-tick bursts, published vs recorded; writes bench/results/soak.json")
@@ -141,12 +149,15 @@ def main(argv=None) -> int:
     if a.soak:
         return soak(Path(a.config), a.seconds)
     config = Path(a.config)
+    if a.cpus:                                    # inherited by every process the runs start, as taskset does
+        os.sched_setaffinity(0, {int(c) for c in a.cpus.split(",")})
     from fjr_common.params import load_yaml_section
     from fjr_plant.plant_config import PLANT_SCHEMA
 
     work = Path(tempfile.mkdtemp(prefix="fjr-bench-rt-"))
     t0 = time.time()
-    result: dict = {"config": str(config), "seconds": a.seconds, "runs": a.runs, "rate_hz":
+    result: dict = {"config": str(config), "seconds": a.seconds, "runs": a.runs,
+                    "cpus": sorted(os.sched_getaffinity(0)), "rate_hz":
                     PLANT_SCHEMA.validate(load_yaml_section(config, "plant"))["rate_hz"]}
     lock = one(config, "lockstep", a.seconds, 0, work, "lockstep")
     result["lockstep"] = row(lock)
@@ -166,31 +177,39 @@ def main(argv=None) -> int:
     for key, runs in result["realtime"].items():
         e99 = (result["echo"][key]["command_latency_ms"] or {}).get("p99_ms")
         t = {
-            "divergences": sum(not (r["max_abs_position_error_rad"] or 9) < 0.1 for r in runs),
-            "tracking_ratio_e_p": max(r["max_abs_position_error_rad"] / L["max_abs_position_error_rad"] for r in runs),
-            "tracking_ratio_lambda": max(r["max_abs_force_error_N"] / L["max_abs_force_error_N"] for r in runs),
-            "tv_ratio": max(max(np.divide(r["torque_total_variation_Nm_per_s"], L["torque_total_variation_Nm_per_s"]))
-                            for r in runs),
-            "on_time_min": min(r["on_time_fraction"] for r in runs),
-            "answered_in_time_min": min(r["answered_in_time_fraction"] for r in runs),
-            "latency_p99_ms_max": max(r["command_latency_ms"]["p99_ms"] for r in runs),
+            "divergences": sum(r["outcome"] == "diverged" for r in runs),
+            "safe_stops": sum(r["outcome"] == "safe stop" for r in runs),
+            "held": sum(r["outcome"] == "held" for r in runs),
+            "tracking_ratio_e_p": max((r["max_abs_position_error_rad"] or np.inf) / L["max_abs_position_error_rad"]
+                                      for r in runs),
+            "tracking_ratio_lambda": max((r["max_abs_force_error_N"] or np.inf) / L["max_abs_force_error_N"]
+                                         for r in runs),
+            "tv_ratio": max(max(np.divide(r["torque_total_variation_Nm_per_s"] or [np.inf],
+                                          L["torque_total_variation_Nm_per_s"])) for r in runs),
+            "on_time_min": min((r["on_time_fraction"] or 0.0) for r in runs),
+            "answered_in_time_min": min((r["answered_in_time_fraction"] or 0.0) for r in runs),
+            "latency_p99_ms_max": max((r["command_latency_ms"] or {}).get("p99_ms", np.inf) for r in runs),
             "echo_latency_p99_ms": e99,
             "recorder_missed_total": sum(sum(r["recorder_missed"].values()) for r in runs),
-            "cpu_total_cores_max": max(r["cpu_total_cores"] for r in runs),
+            "cpu_total_cores_max": max((r["cpu_total_cores"] or np.inf) for r in runs),
         }
         t["latency_ratio_to_echo"] = t["latency_p99_ms_max"] / e99 if e99 else None
+        one_core = len(result["cpus"]) == 1
+        on_time_target, answered_target = (0.995, 0.99) if one_core else (0.999, 0.995)
+        t["targets"] = {"on_time": on_time_target, "answered_in_time": answered_target, "cpu_total_cores": 0.6}
         t["met"] = {"divergences": t["divergences"] == 0, "tracking": t["tracking_ratio_e_p"] <= 1.2
                     and t["tracking_ratio_lambda"] <= 1.2, "tv": t["tv_ratio"] <= 2.0,
-                    "on_time": t["on_time_min"] >= 0.999, "answered": t["answered_in_time_min"] >= 0.995,
+                    "on_time": t["on_time_min"] >= on_time_target,
+                    "answered": t["answered_in_time_min"] >= answered_target,
                     "latency": t["latency_ratio_to_echo"] is not None and t["latency_ratio_to_echo"] <= 1.2,
-                    "recorder": t["recorder_missed_total"] == 0, "cpu": t["cpu_total_cores_max"] <= 1.2}
+                    "recorder": t["recorder_missed_total"] == 0, "cpu": t["cpu_total_cores_max"] <= 0.6}
         targets[key] = t
     result["targets"] = targets
     path = write_results(a.name, result)
     print(f"\nrealtime bench: {a.runs} × {a.seconds:g} s at {result['rate_hz']:g} Hz, {config.name}; "
           f"lockstep max|e_p| {L['max_abs_position_error_rad']:.3e} rad, max|λ̃| {L['max_abs_force_error_N']:.3e} N")
     hdr = (f"{'scheduling':<14} {'run':>3} {'max|e_p|':>10} {'max|λ̃|':>9} {'TV':>11} {'on time':>8} {'answered':>9} "
-           f"{'lat p50/p99/max ms':>20} {'missed':>6} {'CPU cores (p/c/r)':>20} {'RSS MB end':>14}")
+           f"{'lat p50/p99/max ms':>20} {'missed':>6} {'CPU cores (p/c/r)':>20} {'RSS MB end':>14} outcome")
     print(hdr)
     for key, runs in result["realtime"].items():
         for i, r in enumerate(runs):
@@ -200,9 +219,10 @@ def main(argv=None) -> int:
             rss = "/".join(f"{pr[n]['rss_mb_at_end']:.0f}" for n in ("plant", "controller", "recorder") if n in pr)
             tv = "/".join(f"{x:.1f}" for x in r["torque_total_variation_Nm_per_s"] or [])
             print(f"{key:<14} {i:>3} {r['max_abs_position_error_rad'] or float('nan'):>10.3e} "
-                  f"{r['max_abs_force_error_N'] or float('nan'):>9.2e} {tv:>11} {100 * r['on_time_fraction']:>7.2f}% "
-                  f"{100 * r['answered_in_time_fraction']:>8.2f}% {lat.get('p50_ms', 0):>6.3f}/{lat.get('p99_ms', 0):.3f}/"
-                  f"{lat.get('max_ms', 0):.2f} {sum(r['recorder_missed'].values()):>6} {cpu:>20} {rss:>14}")
+                  f"{r['max_abs_force_error_N'] or float('nan'):>9.2e} {tv:>11} {100 * (r['on_time_fraction'] or 0):>7.2f}% "
+                  f"{100 * (r['answered_in_time_fraction'] or 0):>8.2f}% {lat.get('p50_ms', 0):>6.3f}/{lat.get('p99_ms', 0):.3f}/"
+                  f"{lat.get('max_ms', 0):.2f} {sum(r['recorder_missed'].values()):>6} {cpu:>20} {rss:>14} "
+                  f"{r['outcome']}")
         e = result["echo"][key]["command_latency_ms"] or {}
         print(f"{key:<14} echo latency p50/p99/max {e.get('p50_ms', 0):.3f}/{e.get('p99_ms', 0):.3f}/{e.get('max_ms', 0):.2f} ms; "
               f"targets met: {targets[key]['met']}")

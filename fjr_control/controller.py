@@ -347,15 +347,16 @@ class SampledController:
         """Did the limits change the last answer?"""
         return not np.array_equal(self.tau, self.out["tau"])
 
-    def safe(self) -> np.ndarray:
-        """The safe command at the last answered state (zeros before one), saturated at
+    def safe(self, *, current: bool = False) -> np.ndarray:
+        """The safe command at the last answered state (zeros before one) — with ``current``, at
+        the state now in ``X_measured`` (a supervisor's stop, after a gap) — saturated at
         torque_limit, handed out as a command (the next answer's rate limit starts from it).
         Always finite."""
         tau = self._tau_safe
         tau[:] = 0.0
-        if self.started:
+        if self.started or current:
             n, k = self.n, self.k
-            X = self._X_valid
+            X = self.X if current else self._X_valid
             s = self.ctrl.safe_command(X[:n], X[n + k:2 * n + k], X[2 * n + k:3 * n + k])
             if np.isfinite(s).all():
                 np.clip(s, -self.ctrl.torque_limit, self.ctrl.torque_limit, out=tau)   # within the limit too

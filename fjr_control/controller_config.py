@@ -158,6 +158,21 @@ CONTROLLER_SCHEMA = Schema("controller", [
           min=0.0, unit="N"),
     Param("restart_after_s", "double", 0.2, "Supervision: how long tracking must be lost before a re-start.",
           min=1e-3, max=60.0, unit="s"),
+    Param("max_saturated_s", "double", 0.1, "Supervision: a command held at torque_limit on any joint for "
+          "this long re-starts the law (start blend from the measured state): the law has lost the arm. "
+          "0 = off.", min=0.0, max=60.0, unit="s"),
+    Param("max_input_gap_s", "double", 0.05, "Supervision: two accepted states more than this apart (stamp "
+          "difference: the controller was stopped or starved, or states were lost) — the law is not "
+          "integrated across the gap but re-started from the new state (start blend). Measured "
+          "(bench/bench_gap.py, tuned.yaml, the plant braking after 3 periods): riding through a 50 ms gap "
+          "peaks at 21 N·m as without a gap, a re-start at 36 N·m; through 100 ms 46, 200 ms 92, 500 ms "
+          "200 N·m (saturated), a re-start 39–48 N·m.", min=1e-3, max=60.0, unit="s"),
+    Param("supervisor_max_restarts", "int", 3, "Supervision: this many re-starts (any cause) within "
+          "supervisor_window_s stop the controller: the safe command once, status STOPPED, ERROR on "
+          "/diagnostics, no answer until it is re-activated (lifecycle deactivate → activate); the plant or "
+          "driver brakes on its command watchdog.", min=1, max=1_000_000),
+    Param("supervisor_window_s", "double", 1.0, "Supervision: the wall-time window of "
+          "supervisor_max_restarts; 0 = never give up.", min=0.0, max=3600.0, unit="s"),
     Param("max_constraint_residual", "double", 0.01, "Plausibility: a state whose joint angles put the end "
           "effector more than this off the surface (|σ(q)|, the constraint known exactly: Assumption 2) is "
           "refused. The simulated plant holds it to 1e-15; a real arm on a real surface within its calibration.",
@@ -186,7 +201,8 @@ LIVE_PARAMETERS = frozenset(
      "u", "v_rho", "rho_max", "link_mass_estimates", "torque_limit", "torque_rate_limit",
      "state_timeout_s", "wrench_max_age_s", "max_abs_joint_position", "max_abs_joint_velocity",
      "max_abs_force", "max_stamp_step_s", "min_partition_condition", "max_constraint_residual",
-     "restart_position_error", "restart_force_error", "restart_after_s"}
+     "restart_position_error", "restart_force_error", "restart_after_s", "max_saturated_s", "max_input_gap_s",
+     "supervisor_max_restarts", "supervisor_window_s"}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith("reference.")}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith(("rigid_", "pdpi_"))})
 CONTROLLER_SCHEMA = CONTROLLER_SCHEMA.with_live(LIVE_PARAMETERS)

@@ -31,6 +31,7 @@ from fjr_common.cdr import CdrError, JointStateReader, encode_float64_multiarray
 from fjr_common.interfaces import command_stamp_label
 from fjr_common import diagnostics as diag
 from fjr_common import rt_loop
+from fjr_common.threads import blas_threads
 from fjr_common.managed import ManagedLoopNode, TransitionCallbackReturn
 from fjr_common.params import ParameterError
 from fjr_common.ros_params import EXIT_BAD_PARAMETERS, plain, run_node
@@ -39,6 +40,7 @@ from fjr_plant.model import FlexibleJointRobot
 
 from .controller import SampledController, build_controller, law_parameters, nominal_parameters
 from .controller_config import CONTROLLER_SCHEMA
+from .supervisor import GAP, REFERENCE, TIME_BASE, Supervisor
 
 __all__ = ["ControllerNode", "main", "run", "STATE_DEPTH", "COMMAND_DEPTH", "lambda_from_wrench_function"]
 
@@ -48,11 +50,14 @@ REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about ref
 WATCHDOG_TICKS = 10           # watchdog checks per state_timeout_s
 WAIT_LOG_S = 1.0              # a state waiting this long for its wrench is logged
 RESTART_STAMPS = 10           # a new time base is adopted only after this many strictly increasing refused stamps
+REALTIME_OBSERVE_EVERY_N = 10 # observe_every_n 0 (auto) without use_sim_time: ~/state every 10th answer
+RESTART_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about re-starts
 
 OK = ControllerState.STATUS_OK
 REFUSED = ControllerState.STATUS_REFUSED
 STALE = ControllerState.STATUS_STALE
 SATURATED = ControllerState.STATUS_SATURATED
+STOPPED = ControllerState.STATUS_STOPPED
 
 def _float_array(n: int) -> array.array:
     return array.array("d", bytes(8 * n))
@@ -101,8 +106,9 @@ class ControllerNode(ManagedLoopNode):
 
     def __init__(self, **kwargs):
         super().__init__("controller", CONTROLLER_SCHEMA, **kwargs)
-        self._answered = self._refused = self._stale_events = self._deadline_misses = self._restarts = 0
+        self._answered = self._refused = self._stale_events = self._deadline_misses = 0
         self._stale = False
+        self.sup: Supervisor | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag = diag.Diagnostics(self, "controller", self._health)
         self._diag_counts = (0, 0, 0)            # answered, refused, stale at the last report
@@ -111,6 +117,9 @@ class ControllerNode(ManagedLoopNode):
     # -- lifecycle (docs/interfaces.md): configure builds, activate answers, deactivate falls silent
     def on_activate(self, state) -> TransitionCallbackReturn:
         self.sc.reset()                          # the next state starts the law: start blend from it
+        if self.sup.stopped:
+            self.get_logger().info(f"re-activated after the supervisor's stop ({self.sup.stopped})")
+        self.sup.reset()
         self._stale = False
         self._last_valid_wall = None
         self._active = True
@@ -153,8 +162,12 @@ class ControllerNode(ManagedLoopNode):
         self._set_bounds(v)
         self._stamp_refused_since: float | None = None
         self._refused_stamps: collections.deque = collections.deque(maxlen=RESTART_STAMPS)
-        self._restarts = 0
-        self._lost_since: float | None = None
+        self.sup = Supervisor(v)
+        self._stops = 0                          # times the supervisor gave up
+        self._restart_log = -math.inf
+        self._restarts_unlogged = 0
+        use_sim_time = self.get_parameter("use_sim_time").value
+        self._observe_every = v["observe_every_n"] or (1 if use_sim_time else REALTIME_OBSERVE_EVERY_N)
         self._commands_published = 0
         self._states_published = 0
 
@@ -274,7 +287,7 @@ class ControllerNode(ManagedLoopNode):
         return None
 
     def _on_wrench(self, raw: bytes) -> None:
-        if not self._active:
+        if not self._active or self.sup.stopped:
             return                               # inactive (lifecycle): taken, not used
         try:
             self._w_ns, self._w_fx, self._w_fy, _ = parse_wrench_stamped(raw)
@@ -287,8 +300,8 @@ class ControllerNode(ManagedLoopNode):
             self._decide(ns, entry, wait=False)
 
     def _on_joint_state(self, raw: bytes) -> None:
-        if not self._active:
-            return                               # inactive (lifecycle): silence
+        if not self._active or self.sup.stopped:
+            return                               # inactive (lifecycle) or stopped by the supervisor: silence
         entry = time.perf_counter()
         try:
             ns, names, pos, vel, _ = self._js_reader.parse(raw)
@@ -310,6 +323,11 @@ class ControllerNode(ManagedLoopNode):
             elif ns - last > self._max_step_ns:
                 stamp = (f"stamp {ns * 1e-9:.9f} s jumps {(ns - last) * 1e-9:.3g} s ahead of the last accepted "
                          f"(max_stamp_step_s {self.values['max_stamp_step_s']:g})")
+            elif self.sup.gap(ns, last) is not None and not self.sup.wall_gap(time.monotonic(),
+                                                                             self._last_valid_wall):
+                stamp = (f"stamp {ns * 1e-9:.9f} s jumps {(ns - last) * 1e-9:.3g} s ahead of the last accepted "
+                         f"while {time.monotonic() - self._last_valid_wall:.3g} s of wall time passed "
+                         f"(max_input_gap_s {self.values['max_input_gap_s']:g}): not the next state")
             if stamp is None:
                 self._stamp_refused_since = None
                 self._refused_stamps.clear()
@@ -325,11 +343,14 @@ class ControllerNode(ManagedLoopNode):
                         or len(refused) < RESTART_STAMPS):
                     reason = stamp
                 else:                            # persistently: a new time base — start again from here
-                    self._restarts += 1
                     self._stamp_refused_since = None
-                    self.get_logger().warning(f"{stamp} for more than state_timeout_s: re-starting from this "
-                                              "state (new time base, start blend)")
-                    self.sc.reset()
+                    if self._restart(f"{TIME_BASE}: {stamp} for more than state_timeout_s"):
+                        return
+        if reason is None and self.sc.started:
+            gap = self.sup.gap(ns, self.sc.last_ns)
+            if gap is not None and self._restart(f"{GAP} of {gap:.3g} s (max_input_gap_s "
+                                                 f"{self.values['max_input_gap_s']:g})"):
+                return
         if reason is not None:
             self._refuse(ns, reason)
             return
@@ -409,7 +430,7 @@ class ControllerNode(ManagedLoopNode):
             self._refuse(ns, sc.reason)
             return
         self._publish_command(tau, ns)
-        self._supervise(ns)
+        self._supervise(ns, tau)
         latency = time.perf_counter() - entry
         if sc.dt > 0 and latency > sc.dt:
             self._deadline_misses += 1
@@ -440,29 +461,35 @@ class ControllerNode(ManagedLoopNode):
         st.compute_time_s = compute
         self._publish_state(ns, SATURATED if saturated else OK)
 
-    def _supervise(self, ns: int) -> None:
-        """Tracking lost — |e_p| or |λ̃| beyond restart_position_error / restart_force_error for
-        restart_after_s, past the start blend — re-starts the law from the next measured state
-        (the start blend), as a new reference does: the law does not come back from errors of
-        that size by itself (a kicked arm, measured under the fuzz: 0.47 rad, 22 N, saturated)."""
-        v = self.values
-        out = self.sc.out
-        t = self.sc.t(ns)
-        lost = (t > v["start.blend_time_s"] + v["restart_after_s"]
-                and (np.abs(out["e_p"]).max() > v["restart_position_error"]
-                     or np.abs(out["lam_tilde"]).max() > v["restart_force_error"]))
-        if not lost:
-            self._lost_since = None
-        elif self._lost_since is None:
-            self._lost_since = t
-        elif t - self._lost_since >= v["restart_after_s"]:
-            self._lost_since = None
-            self._restarts += 1
-            self.get_logger().warning(
-                f"tracking lost for {v['restart_after_s']:g} s (|e_p| {np.abs(out['e_p']).max():.3g} rad, |λ̃| "
-                f"{np.abs(out['lam_tilde']).max():.3g} N): re-starting from the next state (start blend); "
-                f"restart #{self._restarts}")
-            self.sc.reset()
+    def _supervise(self, ns: int, tau: np.ndarray) -> None:
+        """After an answer: tracking lost or the torque held at its limit re-starts the law from the
+        next measured state (supervisor.py)."""
+        sc = self.sc
+        cause = self.sup.after_answer(sc.t(ns), sc.out["e_p"], sc.out["lam_tilde"], tau, sc.ctrl.torque_limit)
+        if cause is not None:
+            self._restart(cause)
+
+    def _restart(self, cause: str) -> bool:
+        """Re-start the law from the next state (start blend), counted; True if the supervisor gave up
+        (then the safe command has gone out, status STOPPED, and nothing is answered until re-activated)."""
+        stop = self.sup.restart(cause)
+        now = time.monotonic()
+        if stop:                                 # the safe command at the state just measured, then silence
+            self._stops += 1
+            self._set_pending(None)
+            self.get_logger().error(f"supervisor: {self.sup.stopped}. Stopped: the safe command sent, no more "
+                                    "answers until re-activated (lifecycle deactivate, then activate)")
+            self._publish_safe(max(self.sc.last_ns or 0, 0), STOPPED, current=True)
+        self.sc.reset()
+        if stop:
+            return True
+        if now - self._restart_log >= RESTART_LOG_PERIOD_S:
+            more, self._restarts_unlogged, self._restart_log = self._restarts_unlogged, 0, now
+            self.get_logger().warning(f"{cause}: re-starting from the next state (start blend); restart "
+                                      f"#{self.sup.restarts}" + (f" ({more} more since the last line)" if more else ""))
+        else:
+            self._restarts_unlogged += 1
+        return False
 
     # -- output -----------------------------------------------------------------------------
     def _publish_command(self, tau: np.ndarray, ns: int) -> None:
@@ -470,6 +497,8 @@ class ControllerNode(ManagedLoopNode):
         self._pub.publish(self._cmd_pub, encode_float64_multiarray(tau, command_stamp_label(ns)))   # serialized here
 
     def _publish_state(self, ns: int, status: int) -> None:
+        if status in (OK, SATURATED) and self._answered % self._observe_every != 1 % self._observe_every:
+            return                               # observability thinned (observe_every_n); news always goes out
         st = self._st
         sec, nsec = divmod(ns, 1_000_000_000)
         self._st_stamp.sec = self._st_state_stamp.sec = sec
@@ -482,6 +511,7 @@ class ControllerNode(ManagedLoopNode):
         st.refused_states = self._refused
         st.stale_events = self._stale_events
         st.deadline_misses = self._deadline_misses
+        st.restarts = self.sup.restarts
         self._pub.publish(self._state_pub, st)
 
     def safe_command(self) -> np.ndarray:
@@ -504,8 +534,8 @@ class ControllerNode(ManagedLoopNode):
         self._count_refusal(reason)
         self._publish_safe(ns, REFUSED)
 
-    def _publish_safe(self, ns: int, status: int, *, command: bool = True) -> None:
-        tau = self.sc.safe() if command else self.sc.safe_preview()
+    def _publish_safe(self, ns: int, status: int, *, command: bool = True, current: bool = False) -> None:
+        tau = self.sc.safe(current=current) if command else self.sc.safe_preview()
         if command:
             self._publish_command(tau, max(ns, 0))
         for a in self._law_fields:
@@ -525,10 +555,13 @@ class ControllerNode(ManagedLoopNode):
             waited = time.perf_counter() - self._pending[1]
             if waited > WAIT_LOG_S and self._told_waiting != self._pending[0]:
                 self._told_waiting = self._pending[0]
-                log = self.get_logger().warning if self.sc.started else self.get_logger().info
-                log(f"the joint state at {self._pending[0] * 1e-9:.6f} s waits for the contact wrench of its "
-                    f"stamp on {self.resolve_topic_name(v['wrench_topic'])} ({waited:.1f} s so far)")
-        if self._last_valid_wall is None or self._stale:
+                text = (f"the joint state at {self._pending[0] * 1e-9:.6f} s waits for the contact wrench of its "
+                        f"stamp on {self.resolve_topic_name(v['wrench_topic'])} ({waited:.1f} s so far)")
+                if self.sc.started:              # two call sites: rclpy's logger keeps one severity per site
+                    self.get_logger().warning(text)
+                else:
+                    self.get_logger().info(text)
+        if self._last_valid_wall is None or self._stale or self.sup.stopped:
             return
         quiet = now - self._last_valid_wall
         if quiet > v["state_timeout_s"]:
@@ -582,9 +615,9 @@ class ControllerNode(ManagedLoopNode):
                 th[key] = value
                 ctrl.theta_base[key] = value
         ctrl.law.set_parameters(ctrl.layout.pack(**th), nominal_parameters(v, ctrl.robot))
+        self.sup.configure(v)
         if restart:
-            self.sc.reset()
-            self._restarts += 1
+            self._restart(REFERENCE)
         ctrl.torque_limit = np.asarray(v["torque_limit"], float)
         ctrl.torque_rate_limit = np.asarray(v["torque_rate_limit"], float)
         ctrl.__post_init__()                     # the limit's precomputed bounds
@@ -607,11 +640,13 @@ class ControllerNode(ManagedLoopNode):
         a0, r0, _ = self._diag_counts
         self._diag_counts = (answered, refused, stale)
         values = {"answered": answered, "refused": refused, "stale_events": stale,
-                  "deadline_misses": self._deadline_misses, "restarts": self._restarts,
+                  "deadline_misses": self._deadline_misses, "restarts": self.sup.restarts if self.sup else 0,
                   "answered_last_s": answered - a0, "loop": self.values["loop"],
                   "publish_failures": self._pub.failures}
         if self.failure is not None:
             return diag.ERROR, f"stopped: {self.failure}", values
+        if self.sup is not None and self.sup.stopped:
+            return diag.ERROR, f"stopped by the supervisor: {self.sup.stopped}; re-activate to go on", values
         if not self._active:
             return diag.WARN, "inactive (lifecycle: " + ("configured" if self._configured else "unconfigured") + ")", values
         if self._stale:
@@ -636,7 +671,10 @@ class ControllerNode(ManagedLoopNode):
                if lat.size else None)
         return {"answered": self._answered, "refused": self._refused, "stale_events": self._stale_events,
                 "deadline_misses": self._deadline_misses, "saturated": self._saturated, "waited": self._waited,
-                "commands_published": self._commands_published, "restarts": self._restarts,
+                "commands_published": self._commands_published, "restarts": self.sup.restarts,
+                "restart_causes": dict(self.sup.causes), "supervisor_stops": self._stops,
+                "supervisor_stopped": self.sup.stopped, "states_published": self._states_published,
+                "observe_every_n": self._observe_every, "blas_threads": blas_threads(),
                 "compute_mean_us": self._compute_sum / self._answered * 1e6 if self._answered else None,
                 "compute_max_us": self._compute_max * 1e6, "answer_latency": pct,
                 "loop": self.values["loop"], "wakeups": self.loop.wakeups, "taken": self.loop.taken}

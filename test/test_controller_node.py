@@ -307,6 +307,7 @@ def fed_controller(launch_node, probe, **overrides):
     plant = build_plant(pv)
     o = plant.sim.outputs()
     feeder = Feeder(probe, plant.sim.x.copy(), o.force)
+    overrides.setdefault("observe_every_n", 1)  # every answer's ~/state: each one is checked here
     ctrl = launch_node("controller", *ros_args(use_sim_time="false", **overrides), name="controller_fed")
     assert probe.wait_for_subscribers(feeder.js_pub, 1, START_TIMEOUT), ctrl.log_tail()
     assert probe.wait_for_subscribers(feeder.wr_pub, 1, 5.0), ctrl.log_tail()
@@ -480,3 +481,17 @@ def test_demo_runs_the_loop_and_writes_the_summary(ros_env, tmp_path):
     rd = RunData.load(out / "paper_sane_start_lockstep.npz")
     ref, _ = run_sampled(*load_config(SANE), 0.5)
     assert np.abs(rd["q"] - ref["q"]).max() < 1e-12
+
+
+def test_one_blas_thread_whatever_the_environment_asks(launch_node, ros_env, tmp_path):
+    """OpenBLAS's pool spins between calls (a real-time thread that never blocks under SCHED_FIFO):
+    every node limits it to one thread, even when the environment asks for more."""
+    env = dict(ros_env, OPENBLAS_NUM_THREADS="4", OMP_NUM_THREADS="4")
+    stats = tmp_path / "controller.json"
+    ctrl = launch_node("controller", *ros_args(stats_path=stats), name="controller_blas", env=env)
+    end = time.monotonic() + START_TIMEOUT
+    while "gc frozen after start-up" not in ctrl.stderr and ctrl.running() and time.monotonic() < end:
+        time.sleep(0.05)
+    assert "1 BLAS thread(s)" in ctrl.stderr, ctrl.log_tail()
+    assert ctrl.stop(signal.SIGINT) == 0, ctrl.log_tail()
+    assert json.loads(stats.read_text())["blas_threads"] == 1

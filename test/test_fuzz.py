@@ -588,7 +588,8 @@ def start_loop(launch_node, probe, tmp_path):
     """Controller, then a realtime plant (waits for the controller and the probe); the observer."""
     stats = {n: tmp_path / f"{n}_stats.json" for n in ("plant", "controller")}
     params = ["--ros-args", "--params-file", str(TUNED)]
-    rt = ["-p", f"realtime_priority:={10 if os.geteuid() == 0 else 0}"]   # SCHED_FIFO where allowed (root, CI):
+    rt = ["-p", f"realtime_priority:={10 if os.geteuid() == 0 else 0}",   # SCHED_FIFO where allowed (root, CI):
+          "-p", "observe_every_n:=1"]                                    # (every state observed: judged one by one)
     ctrl = launch_node("controller", *params, *rt, "-p", "use_sim_time:=false",        # the fuzzer's own load
                        "-p", f"stats_path:={stats['controller']}", name="controller")
     assert wait_logged(ctrl, "gc frozen after start-up", START_TIMEOUT), ctrl.log_tail()
@@ -726,6 +727,22 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
                                  for r, (n, t) in sorted(fuzzer.by_rate.items())))
     print("cases:", json.dumps(dict(sorted(fuzzer.kinds.items()))))
     assert fuzzer.sent["controller"] >= PER_NODE and fuzzer.sent["plant"] >= PER_NODE, fuzzer.sent
+    # The fuzz's accepted commands (clamped to 200 N·m, interleaved with the controller's) can kick the
+    # arm so far that the law re-starts again and again; then the supervisor stops the controller (the
+    # safe command, STATUS_STOPPED) and the plant brakes. That is the safe end; an operator re-activates
+    # it (lifecycle deactivate → activate), and from then on the recovery is judged as without a stop.
+    obs.drain(0.3)
+    if any(m.status == ControllerState.STATUS_STOPPED for m in obs.st.msgs(seq0)):
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        for tid in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE):
+            res = probe.call(ChangeState, "/controller/change_state", ChangeState.Request(transition=Transition(id=tid)))
+            assert res.success, tid
+        print("the supervisor stopped the controller during the fuzz (safe command, STOPPED); re-activated: the "
+              "recovery is judged from the re-activation")
+        seq0 = len(obs.st.msgs())
+        t_fuzz_end = time.monotonic()
 
     # recovery, in plant time from the end of the fuzz: the loop runs on for the whole allowance,
     # then the plant is stopped, the observer takes everything still on its way, and the recovery
