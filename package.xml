@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>fjr</name>
-  <version>0.1.0</version>
+  <version>0.3.0</version>
   <description>Smooth sliding-mode motion/force control of a constrained flexible-joint robot (ROS 2)</description>
   <maintainer email="fjr-dev@example.com">fjr developers</maintainer>
   <license>Apache-2.0</license>

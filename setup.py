@@ -27,7 +27,7 @@ class BuildCore(build_py):
 if __name__ == "__main__":                  # importable: test_build.py reads ROS_MODULES
     setup(
         name="fjr",
-        version="0.2.0",
+        version="0.3.0",
         description="Smooth sliding-mode motion/force control of a constrained flexible-joint robot",
         license="Apache-2.0",
         python_requires=">=3.10",

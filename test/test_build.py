@@ -183,6 +183,18 @@ def test_package_registered_in_ament_index():
     assert (share / "msg" / "ControllerState.msg").is_file()
 
 
+def test_one_version_in_package_xml_and_setup_py():
+    """package.xml (colcon, ament index) and setup.py (pip) state the same version."""
+    import subprocess
+    import sys
+    import xml.etree.ElementTree as ET
+
+    xml_version = ET.parse(REPO / "package.xml").getroot().findtext("version")
+    p = subprocess.run([sys.executable, "setup.py", "--version"], cwd=REPO, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert xml_version and p.stdout.strip().splitlines()[-1] == xml_version, (xml_version, p.stdout)
+
+
 # ------------------------------------------------------------------------ DDS transport
 
 
