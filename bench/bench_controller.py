@@ -35,13 +35,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # repo root: fjr_control, bench
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.common import fmt_ns, now_ns, summarize, time_calls, write_results  # noqa: E402
-from fjr_control import sim  # noqa: E402
+from bench.common import fmt_ns, now_ns, summarize, time_calls, write_results
+from fjr_control import sim
 from fjr_control.controller import build_controller, check_force_orientation
-from fjr_control.controller_config import CONTROLLER_SCHEMA  # noqa: E402
-from fjr_plant.plant_config import PLANT_SCHEMA, build_plant  # noqa: E402
+from fjr_control.controller_config import CONTROLLER_SCHEMA
+from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 
 REPO = Path(__file__).resolve().parent.parent
 SANE_START = REPO / "config" / "paper_sane_start.yaml"

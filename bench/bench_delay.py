@@ -15,9 +15,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import env_info, write_results  # noqa: E402
+from common import env_info, write_results
 
-from fjr_control.sim import load_config, run_sampled  # noqa: E402
+from fjr_control.sim import load_config, run_sampled
 
 CONFIGS = ("config/paper_sane_start.yaml", "config/tuned.yaml")
 CASES = ((0, 1, 1000.0), (1, 1, 1000.0), (2, 1, 1000.0), (1, 2, 1000.0), (1, 1, 500.0))

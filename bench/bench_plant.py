@@ -38,13 +38,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # repo root: fjr_plant, bench
 
-import casadi as cs  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy.integrate import solve_ivp  # noqa: E402
+import casadi as cs
+import numpy as np
+from scipy.integrate import solve_ivp
 
-from bench.common import fmt_ns, now_ns, summarize, time_calls, write_results  # noqa: E402
-from fjr_plant.codegen import compile_function  # noqa: E402
-from fjr_plant.plant_config import PLANT_SCHEMA, build_plant  # noqa: E402
+from bench.common import fmt_ns, now_ns, summarize, time_calls, write_results
+from fjr_plant.codegen import compile_function
+from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 
 SUBSTEPS = (1, 4, 16)
 

@@ -30,13 +30,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # repo root: fjr_control, bench
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.common import fmt_ns, now_ns, summarize, time_calls, write_results  # noqa: E402
-from fjr_control import sim  # noqa: E402
-from fjr_control.controller import build_controller, check_force_orientation  # noqa: E402
-from fjr_control.controller_config import CONTROLLER_SCHEMA  # noqa: E402
-from fjr_plant.plant_config import PLANT_SCHEMA, build_plant  # noqa: E402
+from bench.common import fmt_ns, summarize, time_calls, write_results
+from fjr_control import sim
+from fjr_control.controller import build_controller, check_force_orientation
+from fjr_control.controller_config import CONTROLLER_SCHEMA
+from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = REPO / "config"
@@ -194,7 +194,8 @@ def main(argv=None) -> int:
                else f"{'—':>11} {'—':>8}")
         run = e["run"]
         print(f"  {label:<11} {fmt_ns(L['median_ns']):>10} {fmt_ns(L['p99_ns']):>9} {r['law_compute_X_median']:>5.2f}× "
-              f"{e['law_instructions']:>7} {r['law_instructions']:>5.2f}× {e['fjr_sim_sampled']['real_time_factor']:>10.1f}× "
+              f"{e['law_instructions']:>7} {r['law_instructions']:>5.2f}× "
+              f"{e['fjr_sim_sampled']['real_time_factor']:>10.1f}× "
               f"{r['fjr_sim_wall_time']:>9.2f}× {lam}  {run['max_abs_position_error_rad_5_10']:.2e} rad, "
               f"{run['max_abs_force_error_N_5_10']:.2e} N")
     if not isinstance(base["lambda_from_wrench"], dict):

@@ -56,7 +56,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from tasks import TASKS, TUNING_TASKS, task_overrides  # noqa: E402
+from tasks import TASKS, TUNING_TASKS, task_overrides
 
 REPO = Path(__file__).resolve().parents[1]
 ROBUST_OFF = {"dphi_bar": [0.0, 0.0], "eta1": [0.0, 0.0], "dN_bar": [0.0, 0.0], "eta2": [0.0, 0.0],
@@ -230,7 +230,8 @@ def fmt_table(rows: list[dict], controllers: list[str], tasks: list[str]) -> str
                 out.append(f"{t:<26} {c:<17} {'— ' + r.get('error', '')[:60]}")
                 continue
             out.append(f"{t:<26} {c:<17} {r['max_e_p']:9.2e} {r['rms_e_p']:9.2e} {r['max_e_lam']:9.2e} "
-                       f"{r['rms_e_lam']:9.2e} {r['peak_tau']:7.1f} {r['tv']:9.1f} {'yes' if r['bounded'] else 'NO':>7}")
+                       f"{r['rms_e_lam']:9.2e} {r['peak_tau']:7.1f} {r['tv']:9.1f} "
+                       f"{'yes' if r['bounded'] else 'NO':>7}")
     return "\n".join(out)
 
 
@@ -248,7 +249,7 @@ def summarize(rows: list[dict], controllers: list[str], tasks: list[str]) -> dic
             continue
 
         def key(c):
-            r = by[(t, c)]
+            r = by[(t, c)]  # noqa: B023 - key is called by min() below, within this iteration
             return max(r["max_e_p"] / 1e-3, r["max_e_lam"] / 1e-2)
         best = min(ok, key=key)
         bp, bl = by[(t, best)]["max_e_p"], by[(t, best)]["max_e_lam"]

@@ -139,7 +139,8 @@ class BagData:
         with open(path, "rb") as fh:
             reader = make_reader(fh, decoder_factories=[DecoderFactory()])
             for _schema, channel, _message, msg in reader.iter_decoded_messages(log_time_order=False):
-                topic = channel.topic.rsplit("/", 1)[-1] if channel.topic != "/effort_controller/commands" else "commands"
+                topic = (channel.topic.rsplit("/", 1)[-1] if channel.topic != "/effort_controller/commands"
+                         else "commands")
                 if topic == "commands":
                     self.commands.append(np.array(msg.data))
                     continue
@@ -235,7 +236,8 @@ def judge(s: dict, mode: str, plant_stats: dict | None, rec_stats: dict | None) 
     problems = []
     half = s.get("second_half")
     if half:
-        if not (half["max_abs_position_error_rad"] < BOUNDED_E_P_RAD and half["max_abs_force_error_N"] < BOUNDED_LAMBDA_N):
+        if not (half["max_abs_position_error_rad"] < BOUNDED_E_P_RAD
+                and half["max_abs_force_error_N"] < BOUNDED_LAMBDA_N):
             problems.append(f"diverged: max |e_p| {half['max_abs_position_error_rad']:.3g} rad, max |λ̃| "
                             f"{half['max_abs_force_error_N']:.3g} N over the second half (bounded: < "
                             f"{BOUNDED_E_P_RAD} rad, < {BOUNDED_LAMBDA_N} N)")
@@ -444,7 +446,8 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
         print("recorder: " + ", ".join(f"{k} {m['received']}/{m['published']}" for k, m in rs.get("missed", {}).items())
               + " (received/published)")
     if usage:
-        print("processes: " + ", ".join(f"{n} {u['cpu_cores']:.2f} cores, {u['rss_mb_at_end']:.0f} MB" for n, u in usage.items())
+        print("processes: "
+              + ", ".join(f"{n} {u['cpu_cores']:.2f} cores, {u['rss_mb_at_end']:.0f} MB" for n, u in usage.items())
               + f" (total {sum(u['cpu_cores'] for u in usage.values()):.2f} cores)")
     print(f"wrote {out / 'summary.json'}, {npz}, {bag}" + (f", {rrd}" if rrd.exists() else ""))
     try:
@@ -456,7 +459,7 @@ def run_demo(config: Path, out: Path, mode: str | None, duration: float, rt_prio
             try:
                 paths = make_figures(npz, out / "figures")
                 print(f"figures: {len(paths)} PNGs in {out / 'figures'}")
-            except Exception as e:  # figures are optional: report and go on
+            except Exception as e:  # noqa: BLE001 - figures are optional: report and go on
                 print(f"figures: failed ({type(e).__name__}: {e})")
     print(f"demo: ok: {s['ok']}")
     if problems:

@@ -16,10 +16,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .rundata import RunData  # noqa: E402
+from .rundata import RunData
 
 __all__ = ["make_figures", "main", "FIGURES"]
 

@@ -185,7 +185,7 @@ class Geometry:
         names take the description's defaults, except the parameters of a constraint kind
         other than the default line, which must be given."""
         defaults = {p.name: p.default for p in ROBOT_DESCRIPTION}
-        get = lambda name: values.get(name, defaults[name])  # noqa: E731
+        get = lambda name: values.get(name, defaults[name])
         kind = str(get("constraint.kind"))
         constraint = make_constraint(kind)
         names = constraint.value_names()
@@ -430,7 +430,7 @@ class RunLogger:
                 series += [(f"constraint_state/{c}", c, _GREY) for c in CONSTRAINT_COUNTERS]
             g = self._group(key, series)
         row = []
-        for f, v in arrays:
+        for _f, v in arrays:
             if v is not None and len(v):
                 row.extend(v)
         if counters:

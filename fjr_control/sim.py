@@ -188,7 +188,7 @@ def build_closed_loop(plant: Plant, ctrl: Controller, substeps: int) -> cs.Funct
     T = cs.MX.sym("t")
     H = cs.MX.sym("h")
     A_ = [cs.MX.sym(nm, a.shape[0]) for nm, a in zip(names, args)]
-    rhs_mx = lambda xx, tt: rhs(xx, tt, *A_)  # noqa: E731
+    rhs_mx = lambda xx, tt: rhs(xx, tt, *A_)
     k1 = rhs_mx(XC, T)
     k2 = rhs_mx(XC + 0.5 * H * k1, T + 0.5 * H)
     k3 = rhs_mx(XC + 0.5 * H * k2, T + 0.5 * H)

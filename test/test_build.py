@@ -267,7 +267,7 @@ def test_pip_install_gives_the_ros_free_core(tmp_path):
                    check=True, capture_output=True, text=True, cwd=tmp_path)
     sys.path.insert(0, str(repo))
     try:
-        from setup import ROS_MODULES  # noqa: E402  (the list setup.py excludes)
+        from setup import ROS_MODULES  # the list setup.py excludes
     finally:
         sys.path.pop(0)
     installed = {str(p.relative_to(target).with_suffix("")).replace("/", ".")

@@ -205,7 +205,8 @@ def test_lyapunov_identity_and_bound():
     # the printed weighting breaks the identity by exactly the cross term (measured: 816, and
     # 1.3e-4 once the cross term is taken off)
     assert np.abs(resid_p[ok]).max() > 1e3 * np.abs(resid[ok]).max()
-    np.testing.assert_allclose(resid_p[ok], cross[ok], atol=1e-5 * np.abs(cross[ok]).max() + 2 * np.abs(resid[ok]).max())
+    np.testing.assert_allclose(resid_p[ok], cross[ok],
+                               atol=1e-5 * np.abs(cross[ok]).max() + 2 * np.abs(resid[ok]).max())
     # the comparison bound holds (to the discretisation of Π⁺); measured c = 19.7 1/s,
     # max Π⁺ = 795, V3 − envelope ≤ 0 everywhere
     assert viol <= 1e-6 * V.max()

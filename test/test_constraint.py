@@ -443,7 +443,7 @@ def test_recorder_draws_the_circle_with_the_arm(tmp_path):
     with pytest.raises(ValueError, match="constraint_params"):
         Geometry(constraint_kind="circle")
     with pytest.raises(ValueError, match="normal_at"):
-        geo.normal
+        geo.normal  # noqa: B018 - reading the property is what raises
     assert geo.surface_label == "|x − c| = r"
 
     path = tmp_path / "circle.rrd"

@@ -37,10 +37,10 @@ from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 from conftest import BAD_DIR, CONFIG, NodeProcess
 
 rclpy = pytest.importorskip("rclpy")
-from fjr.msg import ControllerState  # noqa: E402
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
+from fjr.msg import ControllerState
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -113,7 +113,7 @@ def sampled_loop_on_stamp_time(pv, cv, steps):
     e_lam = np.zeros(plant.robot.m)
     ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam]), o.t)
     tau, tau_prev, qs = np.zeros(plant.n), None, []
-    for k in range(steps + 1):
+    for _k in range(steps + 1):
         o = sim.outputs()
         qs.append(o.q)
         out = law.compute(o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam, round(o.t * 1e9) / 1e9)
@@ -253,7 +253,7 @@ def test_swap_for_a_hardware_driver_in_a_namespace(launch_node, probe):
     q2 = np.array([s[1][0] for s in drv.sent])
     task = cv["reference.q2d.offset"][0] + cv["reference.q2d.amplitude"][0] * np.sin(np.pi * t)
     err = np.abs(task - q2)
-    window = lambda lo, hi: err[(t >= lo) & (t < hi)].max()  # noqa: E731
+    window = lambda lo, hi: err[(t >= lo) & (t < hi)].max()
     print(f"\nstand-in driver: |e_p| 0 s {err[0]:.3f}, [0.5,1) {window(0.5, 1.0):.4f}, "
           f"[1,1.5] {window(1.0, 1.51):.4f} rad")
     assert window(1.0, 1.51) < window(0.5, 1.0) < err[0] + 0.1
@@ -371,7 +371,7 @@ def test_watchdog_reports_stale_then_sigterm_exits_0(launch_node, probe):
         last_sent = time.monotonic()
         feeder.send(k * 1_000_000)
     n_cmds = len(feeder.cmds)
-    stale = lambda: any(m.status == ControllerState.STATUS_STALE for m in feeder.st.msgs)  # noqa: E731
+    stale = lambda: any(m.status == ControllerState.STATUS_STALE for m in feeder.st.msgs)
     assert feeder.probe.spin_until(stale, 2.0), [m.status for m in feeder.st.msgs]
     seen = next(t for m, t in zip(feeder.st.msgs, feeder.st.times) if m.status == ControllerState.STATUS_STALE)
     timeout = CONTROLLER_SCHEMA.by_name["state_timeout_s"].default
@@ -400,7 +400,7 @@ def test_unstable_force_filter_orientation_exits_2(launch_node, probe):
     ctrl = launch_node("controller", *ros_args(), name="controller_unstable")
     assert probe.wait_for_subscribers(feeder.js_pub, 1, START_TIMEOUT), ctrl.log_tail()
     probe.spin_for(0.3)
-    for k in range(20):                         # until it has seen one and stopped
+    for _k in range(20):                        # until it has seen one and stopped
         if not ctrl.running():
             break
         feeder.js_pub.publish(_js(0, feeder.x))

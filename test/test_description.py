@@ -141,11 +141,12 @@ class EllipseConstraint(C.Constraint):
 
 C.KINDS["ellipse"] = EllipseConstraint
 
-from fjr_common.params import load_yaml_section  # noqa: E402
-from fjr_control.controller_config import CONTROLLER_SCHEMA  # noqa: E402
-from fjr_control.rerun_log import Geometry  # noqa: E402
-from fjr_control.sim import run_sampled  # noqa: E402
-from fjr_plant.plant_config import PLANT_SCHEMA  # noqa: E402
+# imported after the ellipse is in KINDS: the schemas take their constraint.kind choices from it when built
+from fjr_common.params import load_yaml_section
+from fjr_control.controller_config import CONTROLLER_SCHEMA
+from fjr_control.rerun_log import Geometry
+from fjr_control.sim import run_sampled
+from fjr_plant.plant_config import PLANT_SCHEMA
 
 config = sys.argv[1]
 shape = {"constraint.kind": "ellipse", "constraint.ellipse_center": [2.0, 0.0], "constraint.semi_axes": [1.0, 1.5]}

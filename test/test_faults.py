@@ -44,10 +44,10 @@ from fjr_plant.plant_config import build_plant
 from conftest import CONFIG, NodeProcess, RosProbe
 
 rclpy = pytest.importorskip("rclpy")
-from fjr.msg import ConstraintState, ControllerState  # noqa: E402
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
+from fjr.msg import ConstraintState, ControllerState
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -212,7 +212,7 @@ def restart_run(ros_domain, ros_env, tmp_path_factory):
         return p
 
     probe = RosProbe(ros_domain, "fault_probe")
-    logs = lambda: "\n".join(p.log_tail() for p in procs)  # noqa: E731
+    logs = lambda: "\n".join(p.log_tail() for p in procs)
     try:
         mon, a, rec, plant = start_recorded_loop(start, probe, d, name="controller_a")
         assert probe.spin_until(lambda: sim_now(mon) >= KILL_AT_S, 10.0), logs()
@@ -530,7 +530,7 @@ def test_states_stall_controller_stale_plant_brakes_first_command_rate_limited(r
         sim = sim_plant.sim
         sim.x[:] = x0
         held = []
-        for h in range(P + 1):            # h periods held (state after them), then the brake
+        for _h in range(P + 1):           # h periods held (state after them), then the brake
             held.append(sim.x.copy())
             sim.step(tau_held)
         for h in ([*range(0, 3 * TIMEOUT_PERIODS + 10)] + [P]):
@@ -570,12 +570,14 @@ def test_states_stall_controller_stale_plant_brakes_first_command_rate_limited(r
     bound = RATE * dt_ns * 1e-9
     assert (jump <= bound * (1 + 1e-12) + 1e-9).all(), (jump, bound)
     raw_jump = np.abs(np.asarray(nxt.tau_raw) - bag.tau[c1 - 1])
-    print(f"\n[3 states stall] plant at {STALL_RATE_HZ:g} Hz; stall {list(big).index(j) + 1} of {STALLS} measured (the first that began with a "
+    print(f"\n[3 states stall] plant at {STALL_RATE_HZ:g} Hz; stall {list(big).index(j) + 1} of {STALLS} measured "
+          f"(the first that began with a "
           f"command in force, the loop converged)")
     print(f"[3 states stall] plant SIGSTOPped {cont_wall - stop_wall:.3f} s at t = {stamps[j - 1] * 1e-9:.3f} s: "
           f"one late tick of {P} periods, one state published after it (command_timeouts "
           f"{before.command_timeouts} → {after.command_timeouts}, safe torque on); re-simulated, the state "
-          f"after the stall is the {('state' + chr(39) + 's applied torque', 'last command')[min(c_best, 1)]} held {h_best} periods "
+          f"after the stall is the {('state' + chr(39) + 's applied torque', 'last command')[min(c_best, 1)]} "
+          f"held {h_best} periods "
           f"past the state before it (the brake from period {k_brake}; last command's state {k_label}) then the brake "
           f"(max |Δx| {d_best:.1e}; held "
           f"throughout: {d_held:.2e}; command_timeout_periods {TIMEOUT_PERIODS}); controller STALE "

@@ -65,8 +65,8 @@ one arrives — on a loaded machine many milliseconds — so it is a physical ki
 malformed message: accepted fuzzed commands are clamped to the controller's own
 ``torque_limit`` (200 N·m; counted as ``command_clamped``). Unclamped, up to 1e6 N·m —
 5000× the actuator's limit — for a scheduling-dependent time: whether the loop comes back
-from that is a question of the plant's contract, not of message handling. Aggregate: refusals ≤ invalid sent (the controller's commands are all valid)
-and ≥ invalid sent − commands dropped before a take (keep-last-10 queue).
+from that is a question of the plant's contract, not of message handling. Aggregate: refusals ≤ invalid sent
+(the controller's commands are all valid) and ≥ invalid sent − commands dropped before a take (keep-last-10 queue).
 
 Both: no crash (exit code 0 on SIGINT, no traceback), zero non-finite torques (every
 controller command — each is the τ of one non-STALE ``~/state``, by ``commands_published``
@@ -118,14 +118,14 @@ from conftest import CONFIG
 
 rclpy = pytest.importorskip("rclpy")
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, Phase, Verbosity, given, seed, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from hypothesis import HealthCheck, Phase, Verbosity, given, seed, settings
+from hypothesis import strategies as st
+from rclpy.serialization import deserialize_message, serialize_message
 
-from fjr.msg import ConstraintState, ControllerState  # noqa: E402
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension  # noqa: E402
+from fjr.msg import ConstraintState, ControllerState
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 LONG = os.environ.get("FJR_FUZZ_LONG", "") not in ("", "0")
 SEED = int(os.environ.get("FJR_FUZZ_SEED", "20261215"))
@@ -158,8 +158,9 @@ E_P_MAX = 1e-2                                # rad
 LAMBDA_TILDE_MAX = 1e-1                       # N
 RECOVERY_WINDOW_S = 1.0                       # all answered states below the thresholds this long ...
 DRAIN_MAX_S = 60.0                            # after the plant stops: the probe takes what is on its way
-RECOVERY_TIMEOUT_S = 20.0                     # ... starting within this long (plant time) after the fuzz: a kicked
-                                              # arm is re-started by the supervisor (0.2 s lost + 1 s blend, maybe twice)
+RECOVERY_TIMEOUT_S = 20.0                     # ... starting within this long (plant time) after the fuzz: a
+                                              # kicked arm is re-started by the supervisor (0.2 s lost + 1 s blend,
+                                              # maybe twice)
 INT32_MAX = 2**31 - 1
 OK_STATUS = (ControllerState.STATUS_OK, ControllerState.STATUS_SATURATED)
 HUGE_LABEL = "answers " + "9" * 330 + ".0"    # was: OverflowError in the plant (fixed: a foreign label)
@@ -486,7 +487,8 @@ class Fuzzer:
             kind = "duplicated_known_bug"
         skind, delta = case["stamp"]
         tag = self._next_tag()
-        kinds = ["js_names_" + kind, f"js_stamp_{skind}", f"js_frame_{'ok' if wire.header.frame_id == 'base' else 'wrong'}"]
+        kinds = ["js_names_" + kind, f"js_stamp_{skind}",
+                 f"js_frame_{'ok' if wire.header.frame_id == 'base' else 'wrong'}"]
         kinds += (["js_names_bad"] if names_bad else []) + (["js_lengths_bad"] if lengths_bad else []) \
             + (["js_values_bad"] if values_bad else []) + (["js_content_ok"] if not content else [])
 
@@ -694,7 +696,8 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
           f"|λ̃| ≤ {pre_lt:.3g} N")
     no_baseline = None if pre_ok else (
         f"the clean loop did not converge on this machine within {WARMUP_S + WARMUP_MAX_S:g} s ({len(pre)} states "
-        f"in its last second, |e_p| ≤ {pre_ep:.3g} rad, |λ̃| ≤ {pre_lt:.3g} N: starved, or this config does not converge live), so its "
+        f"in its last second, |e_p| ≤ {pre_ep:.3g} rad, |λ̃| ≤ {pre_lt:.3g} N: starved, or this config does not "
+        "converge live), so its "
         "recovery after the fuzz cannot be judged; every other criterion was checked and holds")
     js, wr = obs.snapshot()
     fuzzer = Fuzzer(probe, obs, js, wr, obs.st.last().tau)
@@ -717,7 +720,8 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
                 last_answered = max(last_answered, stamp_ns(m.state_stamp))
         fuzzer.burst(target, rate, cases, last_answered)
         obs.drain(0.02)
-        assert ctrl.running(), f"controller died (exit {ctrl.returncode}) in burst {k} (seed {SEED}):\n{ctrl.log_tail()}"
+        assert ctrl.running(), \
+            f"controller died (exit {ctrl.returncode}) in burst {k} (seed {SEED}):\n{ctrl.log_tail()}"
         assert plant.running(), f"plant died (exit {plant.returncode}) in burst {k} (seed {SEED}):\n{plant.log_tail()}"
     t_fuzz_end = time.monotonic()
     print(f"fuzz: {fuzzer.sent} messages in {t_fuzz_end - t_fuzz:.1f} s ({fuzzer.publish_s:.1f} s publishing), "

@@ -335,13 +335,15 @@ def np_references(t, th):
     q2d = o + a * np.sin(w * t + ph)
     q2d1 = a * w * np.cos(w * t + ph)
     q2d2 = -a * w ** 2 * np.sin(w * t + ph)
-    lamd = th["reference.lambda_d.offset"] + th["reference.lambda_d.amplitude"] * np.sin(th["reference.lambda_d.omega"] * t + th["reference.lambda_d.phase"])
+    lamd = th["reference.lambda_d.offset"] + th["reference.lambda_d.amplitude"] * np.sin(
+        th["reference.lambda_d.omega"] * t + th["reference.lambda_d.phase"])
     b, b1, b2 = np_blend(t, th["start.blend_time_s"][0])
     d0 = th["q2_0"] - (o + a * np.sin(ph))
     dv0 = th["q2dot_0"] - a * w * np.cos(ph)
     q2d, q2d1, q2d2 = (q2d + b * (d0 + dv0 * t), q2d1 + b1 * (d0 + dv0 * t) + b * dv0,
                        q2d2 + b2 * (d0 + dv0 * t) + 2 * b1 * dv0)
-    lam_task0 = th["reference.lambda_d.offset"] + th["reference.lambda_d.amplitude"] * np.sin(th["reference.lambda_d.phase"])
+    lam_task0 = (th["reference.lambda_d.offset"]
+                 + th["reference.lambda_d.amplitude"] * np.sin(th["reference.lambda_d.phase"]))
     lamd = lamd + b * (th["lam_0"] - lam_task0)
     return q2d, q2d1, q2d2, lamd
 
@@ -478,7 +480,7 @@ def test_facts_and_properties_of_the_reduced_model():
         Mbar, Cbar, Gbar, q_r, q_r_dot, Y, _ = ev.reduced(x, t, theta, p0)
         Mbar, Cbar, Y = (a.reshape(N, N, order="F") for a in (Mbar, Cbar, Y))
         h = 1e-3
-        Mbar_at = lambda eps: ev.reduced(np.concatenate([x[:2] + eps * qdot, x[2:]]), t, theta, p0)[0]  # noqa: E731
+        Mbar_at = lambda eps: ev.reduced(np.concatenate([x[:2] + eps * qdot, x[2:]]), t, theta, p0)[0]
         Mbar_dot = sum(c * Mbar_at(k * h) for c, k in zip(C8, range(-4, 5))).reshape(N, N, order="F") / h
         Nmat = Mbar_dot - 2 * Cbar
         scale = np.abs(Mbar_dot).max()

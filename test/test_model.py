@@ -237,7 +237,7 @@ def test_constraint_jacobian_and_curvature(n):
     rng = np.random.default_rng(50 + n)
     R = robot(n)
     P = random_params(rng, n, theta=0.7, d=1.3)  # non-zero angle and offset
-    sig = lambda qq: float(R.sigma(qq, P["p"]))  # noqa: E731
+    sig = lambda qq: float(R.sigma(qq, P["p"]))
     for q, qd in random_states(rng, n, 8):
         qdd = rng.normal(size=n)
         assert_allclose(sig(q), np_sigma(q, P["a"], P["theta"], P["d"]), rtol=1e-13, atol=1e-13)

@@ -24,7 +24,6 @@ import pytest
 
 from conftest import NodeProcess, RosProbe
 from geometry_msgs.msg import WrenchStamped
-from sensor_msgs.msg import JointState
 
 pytestmark = [pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"),
               pytest.mark.filterwarnings("ignore:RRD file has no footer")]

@@ -212,7 +212,7 @@ def test_multiplier_is_the_kkt_solution(given):
     K = p[R.layout.stiffness]
     Jm = p[R.layout.rotor_inertia]
     for x in random_manifold_states(pl, rng, 10):
-        q, qd, qm, qmd = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
+        q, qd, qm, _qmd = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
         assert_allclose(f64(R.sigma(q, p)), np.zeros(R.m), atol=1e-12)
         M = np.array(R.M(q, p))
         Cqd = np.array(R.C(q, qd, p)) @ qd
@@ -277,7 +277,7 @@ def test_zero_order_hold_is_rk4_substeps_with_projection():
     sim = pl.sim
     ref = TwoLinkReference(pl.values)
     rng = np.random.default_rng(3)
-    for k in range(137):  # start at t ≠ 0 so stage times matter
+    for _k in range(137):  # start at t ≠ 0 so stage times matter
         sim.step(rng.normal(size=2))
     for _ in range(5):
         x, t = sim.x.copy(), sim.t

@@ -21,12 +21,12 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO / "bench") not in sys.path:
     sys.path.insert(0, str(REPO / "bench"))
 
-import study_tasks  # noqa: E402
-from tasks import TASKS, TEST_TASKS, command, elbow_angle, task_overrides  # noqa: E402
+import study_tasks
+from tasks import TASKS, TEST_TASKS, command, elbow_angle, task_overrides
 
-from fjr_control import sim  # noqa: E402
-from fjr_control.law import OUTPUT_NAMES  # noqa: E402
-from fjr_control.rundata import RunData  # noqa: E402
+from fjr_control import sim
+from fjr_control.law import OUTPUT_NAMES
+from fjr_control.rundata import RunData
 
 DURATION = 4.0
 
@@ -70,7 +70,7 @@ def test_bounded_rule():
     n = 2
     t = np.arange(0, 2.0001, 1e-3)
     rd = RunData(n, 1, len(t))
-    for k, tk in enumerate(t):
+    for tk in t:
         tau = [150.0, 0.0] if 0.5 <= tk < 0.65 else [10.0, 0.0]     # at the limit for 0.15 s
         rd.append(t=tk, q=[0, 0], qd=[0, 0], qm=[0, 0], qmd=[0, 0], lam=[5.0], lamd_task=[5.0], q2=[0.5],
                   q2d_task=[0.5 + 0.01], tau=tau)
@@ -174,6 +174,6 @@ def test_force_filter_advance_is_exact():
         return w * (np.array([lam[0], y[0], y[1]]) - y)
     y, dt = z0.copy(), h / 1000
     for _ in range(1000):
-        k1 = f(y); k2 = f(y + dt / 2 * k1); k3 = f(y + dt / 2 * k2); k4 = f(y + dt * k3)
+        k1 = f(y); k2 = f(y + dt / 2 * k1); k3 = f(y + dt / 2 * k2); k4 = f(y + dt * k3)  # noqa: E702 - RK4's stages on one line
         y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     np.testing.assert_allclose(z, y, rtol=0, atol=1e-12)

@@ -27,9 +27,9 @@ from numpy.testing import assert_allclose
 
 pin = pytest.importorskip("pinocchio")
 
-from fjr_plant.constraint import LineConstraint  # noqa: E402
-from fjr_plant.model import FlexibleJointRobot  # noqa: E402
-from fjr_plant.urdf import PlanarArmSpec, UnsupportedURDF, planar_arm_urdf, read_planar_arm  # noqa: E402
+from fjr_plant.constraint import LineConstraint
+from fjr_plant.model import FlexibleJointRobot
+from fjr_plant.urdf import PlanarArmSpec, UnsupportedURDF, planar_arm_urdf, read_planar_arm
 
 RTOL_ROUNDOFF = 1e-12
 
@@ -186,7 +186,7 @@ def chain_urdf(joints, mount_rpy=(0.0, 0.0, 0.0), mount_xyz=(0.0, 0.0, 0.0)):
     (its own ``<inertial>``) or as ``tip_mass``/``tip_xyz`` (a fixed child link carrying
     a point mass, merged into the body by Pinocchio).
     """
-    f = lambda v: " ".join(repr(float(x)) for x in v)  # noqa: E731
+    f = lambda v: " ".join(repr(float(x)) for x in v)
     out = ['<robot name="user_arm">', '<link name="world"/>', '<link name="base"/>',
            '<joint name="mount" type="fixed"><parent link="world"/><child link="base"/>'
            f'<origin xyz="{f(mount_xyz)}" rpy="{f(mount_rpy)}"/></joint>']
@@ -202,7 +202,8 @@ def chain_urdf(joints, mount_rpy=(0.0, 0.0, 0.0), mount_xyz=(0.0, 0.0, 0.0)):
         if "mass" in j:
             I = np.asarray(j.get("inertia", np.zeros((3, 3))))
             tensor = " ".join(f'i{k}="{float(I[r, c])!r}"' for k, (r, c) in
-                              zip(("xx", "xy", "xz", "yy", "yz", "zz"), ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))))
+                              zip(("xx", "xy", "xz", "yy", "yz", "zz"),
+                                  ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))))
             body.append(f'<inertial><origin xyz="{f(j["com"])}"/><mass value="{float(j["mass"])!r}"/>'
                         f'<inertia {tensor}/></inertial>')
         out.append(f'<link name="{link}">{"".join(body)}</link>')

@@ -19,7 +19,8 @@ def realtime() -> str:
     L = r["lockstep"]
     rows = [f"{r['runs']} runs × {r['seconds']:g} s at {r['rate_hz']:g} Hz, `{Path(r['config']).name}`; lockstep "
             f"reference over [5, {r['seconds']:g}] s: max |e_p| {L['max_abs_position_error_rad']:.3g} rad, max |λ̃| "
-            f"{L['max_abs_force_error_N']:.3g} N, TV {' / '.join(f'{x:.1f}' for x in L['torque_total_variation_Nm_per_s'])} "
+            f"{L['max_abs_force_error_N']:.3g} N, "
+            f"TV {' / '.join(f'{x:.1f}' for x in L['torque_total_variation_Nm_per_s'])} "
             f"N·m/s. Latency is state stamp → command arrival at the plant, ms.", "",
             "| scheduling | run | max \\|e_p\\| rad | max \\|λ̃\\| N | TV N·m/s | on time | answered in time | "
             "latency p50 / p99 / max | recorder missed | CPU cores plant / controller / recorder (total) | "
@@ -32,7 +33,8 @@ def realtime() -> str:
             cpu = " / ".join(f"{p[n]['cpu_cores']:.2f}" for n in names) + f" ({x['cpu_total_cores']:.2f})"
             rss = " / ".join(f"{p[n]['rss_mb_at_10s']:.0f}→{p[n]['rss_mb_at_end']:.0f}" for n in names)
             tv = " / ".join(f"{v:.1f}" for v in x["torque_total_variation_Nm_per_s"] or [])
-            rows.append(f"| {key} | {i + 1} | {x['max_abs_position_error_rad']:.3g} | {x['max_abs_force_error_N']:.3g} | "
+            rows.append(f"| {key} | {i + 1} | {x['max_abs_position_error_rad']:.3g} | "
+                        f"{x['max_abs_force_error_N']:.3g} | "
                         f"{tv} | {100 * x['on_time_fraction']:.2f} % | {100 * x['answered_in_time_fraction']:.2f} % | "
                         f"{fmt_lat(x['command_latency_ms'])} | {sum(x['recorder_missed'].values())} | {cpu} | {rss} |")
         e = r["echo"][key]
