@@ -168,15 +168,17 @@ class Schema:
         return values
 
     def markdown_table(self, skip=frozenset()) -> str:
-        """The README's table (without the parameters named in ``skip``); a 'live' column when
-        some parameters may be set at run time."""
+        """The table of docs/parameters.md (without the parameters named in ``skip``); a 'live'
+        column when some parameters may be set at run time. A ``|`` inside a cell (a choice list,
+        ``|τ_i|``) is escaped, so it does not end the cell."""
         params = [p for p in self.params if p.name not in skip]
         live = any(not p.read_only for p in params)
         rows = ["| parameter | type | default | range | unit |" + (" live |" if live else "") + " description |",
                 "|---|---|---|---|---|" + ("---|" if live else "") + "---|"]
         for p in params:
-            mark = (" ✓ |" if not p.read_only else " |") if live else ""
-            rows.append(f"| `{p.name}` | {p.type} | `{p.default!r}` | {p.doc_range()} | {p.unit} |{mark} {p.description} |")
+            cells = [f"`{p.name}`", p.type, f"`{p.default!r}`", p.doc_range(), p.unit]
+            cells += (["✓" if not p.read_only else ""] if live else []) + [p.description]
+            rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
         return "\n".join(rows)
 
 
