@@ -1,4 +1,4 @@
-"""Every controller on every task of the family (issue #9), and the fair tuning of them.
+"""Every controller on every task of the family (bench/tasks.py), and the fair tuning of them.
 
     python bench/study_tasks.py                 # the table: every controller × every task (~5 min)
     python bench/study_tasks.py --tune --select 8   # the fair tuning (same budget for each), then the table

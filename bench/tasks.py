@@ -1,4 +1,4 @@
-"""The task family (issue #9 §1): named tasks, each an override set on any controller's file.
+"""The task family: named tasks beyond the paper's one, each an override set on any controller's file.
 
 A task is plant overrides, controller overrides (what the controller is told about the
 task: references, model estimates, the wall) and loop options (``run_sampled``'s

@@ -87,4 +87,4 @@
       kind: line                                          # paper §4: the constraint x = 1 is a line
       normal_angle: 0.0                                   # paper §4: normal along +x (the wall x = 1)
       offset: 1.0                                         # paper §4: x = 1 (m)
-      dependent_joints: [1]                               # paper §4: q1 (dependent) is the elbow, q2 the shoulder (control_law.md §1)
+      dependent_joints: [1]                               # paper §4: q1 (dependent) is the elbow, q2 the shoulder (docs/law.md §1)

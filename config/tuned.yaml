@@ -1,5 +1,5 @@
 # fjr — the paper's scenario with our named improvements over the printed law, the defaults
-# chosen on the task family (issue #9: bench/tasks.py, bench/study_tasks.py --tune,
+# chosen on the task family (bench/tasks.py, bench/study_tasks.py --tune,
 # bench/results/tuning.json and tasks.json). Plant: the paper's §4 robot (as config/paper.yaml).
 /**/plant:
   ros__parameters:

@@ -5,7 +5,7 @@ Fast DDS carries ROS 2 messages as XCDR1 little-endian: a 4-byte encapsulation h
 payload (strings: uint32 length with the NUL, the bytes, NUL; sequences: uint32 count,
 then the elements; float64 aligned to 8). The plant's and the controller's hot path
 publishes pre-serialized bytes (``publish_raw`` of rclpy's ``Publisher.publish``) and
-takes raw bytes, parsed here with numpy views — measured in shared/notes/realtime_rclpy.md
+takes raw bytes, parsed here with numpy views — measured in docs/realtime_notes.md
 as the cheapest receive path. Tested against rclpy's own (de)serializer (test/test_cdr.py).
 """
 

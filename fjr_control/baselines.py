@@ -1,4 +1,4 @@
-"""Baseline controllers a user would pick instead of the paper's law (issue #9 §2).
+"""Baseline controllers a user would pick instead of the paper's law, to compare it with.
 
 :func:`build_baseline_function` builds one of :data:`BASELINE_KINDS` as one CasADi graph with
 **exactly the law's signature and output names** (law.py), generated to C the same way, so

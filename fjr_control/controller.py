@@ -8,7 +8,7 @@ same-stamp replay, the non-finite check and the safe command. The controller nod
 ``fjr-sim --mode sampled`` both call it, so a lockstep ROS run reproduces the offline
 loop by construction. ROS-free; stamps are integer nanoseconds.
 
-``build_controller`` dispatches on ``kind`` (issue #9): the smooth sliding-mode law, or a
+``build_controller`` dispatches on ``kind``: the smooth sliding-mode law, or a
 baseline of ``baselines.py`` with the same signature and outputs; with
 ``force_measurement_filter_hz`` > 0 the law's X carries the force filter's states ζ
 (step1.py), which :class:`SampledController` advances exactly; with ``angle_observer_hz``

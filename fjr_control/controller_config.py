@@ -91,8 +91,8 @@ CONTROLLER_SCHEMA = Schema("controller", [
           "0 = off, the measured angles as the paper. For encoder noise; sampled loop only (the continuous "
           "mode has exact measurements).", min=0.0, max=1e4, unit="Hz"),
     Param("delta_weighted", "bool", False, "δ's tanh argument: false = E^T z̃2 (paper), true = "
-          "E^T J_m0 K⁻¹ z̃2 (control_law.md §4).", law="scalar"),
-    # controller kind and the baselines' gains (fjr_control/baselines.py; issue #9)
+          "E^T J_m0 K⁻¹ z̃2 (docs/law.md §4).", law="scalar"),
+    # controller kind and the baselines' gains (fjr_control/baselines.py)
     Param("kind", "string", "smooth_sliding_mode",
           "Controller: 'smooth_sliding_mode' = the paper's three-step law (law.py; its robust terms off is "
           "parameter values: dphi_bar = eta1 = dN_bar = eta2 = dw_bar = eta3 = eta4 = 0); "

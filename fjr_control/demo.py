@@ -223,7 +223,7 @@ def build_run_data(mon: BagData, pv: dict, cv: dict, mode: str):
 
 
 # --------------------------------------------------------------------------- the demo
-# realtime targets (issue #7): what a run must hold to be ok
+# realtime targets of the 1 kHz loop over ROS 2: what a run must hold to be ok
 TARGET_ON_TIME = 0.999        # plant states published ≤ 1 period late, of those due
 TARGET_ANSWERED = 0.995       # states whose command arrived before the next state was due
 BOUNDED_E_P_RAD = 0.1         # |e_p| and |λ̃| over the second half: beyond these the loop diverged

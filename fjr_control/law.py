@@ -8,7 +8,7 @@ graph with inputs
 and generates C for it once (fjr_plant.codegen); :class:`SmoothSlidingModeLaw` evaluates it and
 advances the law's internal states between samples; :func:`law_graph` gives the intermediate
 expressions. Joint-space outputs are in ordinary joint order; ``s`` is in the paper's order
-``[e_λ; ė_p + Λ e_p]``. Why CasADi, and the internal states: docs/law.md § law.py.
+``[e_λ; ė_p + Λ e_p]``. Why CasADi, and the internal states: docs/law.md §7.6.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ name (``th["reference.q2d.amplitude"]``): from YAML to the law there are no rena
 new gain is its schema entry, the step that uses it and the YAML. Gains are inputs, never
 constants baked into the generated code, so changing a value needs no regeneration; only
 n, m and the constraint shape fix the graph. 'joint' vectors are in the paper's order
-(dependent joints first, control_law.md §1), mapped from joint order by
+(dependent joints first, docs/law.md §1), mapped from joint order by
 ``controller.law_parameters``; 'link' vectors (η1, Δφ̄) follow φ = the link masses.
 The start-dependent fields (START_FIELDS) are the law's own, set at the start.
 """

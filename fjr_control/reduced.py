@@ -1,12 +1,12 @@
 """The controller's variables and the model in the paper's coordinates (§2.1–2.2, eqs. 5–6).
 
-:class:`Variables` holds the symbols of ``X = (q, q̇2, q_m, q̇_m, λ, e_λ)`` (control_law.md §5)
+:class:`Variables` holds the symbols of ``X = (q, q̇2, q_m, q̇_m, λ, e_λ)`` (docs/law.md §5)
 and t, with the force measurement filter's states ζ appended when that option is on
 (:func:`force_filter_rhs`). :class:`PaperFrame` builds every model quantity in the paper's
 order ``q_p = P q`` (dependent joints first) from the nominal model (estimates φ0, nominal K,
 J_m0): ``A = [A1 A2]``, Ω', J, T, Ṫ (§2.1, Facts 1–4), M, C, G, B, z1 and the reduced
 dynamics (6). The equation listing and the nominal vector field f0 along which N0 and w0 are
-Lie derivatives: docs/law.md § reduced.py. The departure in C_ of (6) is noted at
+Lie derivatives: docs/law.md §7.1. The departure in C_ of (6) is noted at
 :meth:`PaperFrame.q2ddot_nominal`.
 """
 

@@ -5,7 +5,7 @@ as ``offset + amp·sin(omega·t + phase)`` with the coefficients in θ, so any s
 a YAML change, and blends it from the measured start state with the weight
 :func:`blend_weight` ``b(t) = 1 − S(t/T)``, S the C⁴ smoothstep :func:`smoothstep9`; step1.py
 and step2.py blend z̃1 and z̃2 with the same weight. With ``blend_T = 0`` the reference is the
-paper's exactly. The blend's derivation: docs/law.md § reference.py.
+paper's exactly. The blend's derivation: docs/law.md §7.2.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Step 1 — the virtual control z1d (paper §3.1, eq. 7; control_law.md §2).
+"""Step 1 — the virtual control z1d (paper §3.1, eq. 7; docs/law.md §2).
 
     s = q_r − E2^T q̇2 = [e_λ; ė_p + Λ e_p],   ė_λ = −α e_λ + Λ_λ λ̃       (force filter)
     z1d = Y (φ0 + φ1) + B − A^T λ + (T^T)⁻¹ ψ s                          (7)
@@ -7,7 +7,7 @@
 (law.py); :func:`filtered_sine_shift` serves the force measurement filter option (ours).
 The full equation listing, the stability condition ``A1 Λ_λ < 0`` found here (not in the
 paper; checked by ``controller_config``) and the force measurement filter are derived in
-docs/law.md § step1.py. The departures from the printed paper (Λ_λ m×m; the smooth cap
+docs/law.md §7.3. The departures from the printed paper (Λ_λ m×m; the smooth cap
 ρ_max on ρ) are noted at their lines.
 """
 
@@ -57,7 +57,7 @@ def filtered_sine_shift(t, th):
 
 def step1(F: PaperFrame, th: dict) -> Step1:
     """Step 1 at the symbolic state X of ``F``: e_p, λ̃, the force filter ė_λ, q_r, s, ρ, Y, φ1 and
-    z1d (7), in the paper's order (equation listing: docs/law.md § step1.py). With z1 = z1d,
+    z1d (7), in the paper's order (equation listing: docs/law.md §7.3). With z1 = z1d,
     ``M̄ ṡ + C̄ s + ψ s = T^T Y Δφ − T^T Y φ1``."""
     X = F.X
     t = X.t
@@ -74,14 +74,14 @@ def step1(F: PaperFrame, th: dict) -> Step1:
     lam_tilde = lamd_law - lam                 # λ̃ = λd − λ
     # force filter ė_λ = −α e_λ + Λ_λ λ̃. Departure: Λ_λ is m×m (printed m×n: a typo). Its sign is
     # a stability condition not in the paper: A1 Λ_λ < 0, else the z̃1 loop diverges (z1d depends
-    # on the measured λ here and in −A^T λ below; docs/law.md § step1.py; checked in controller_config)
+    # on the measured λ here and in −A^T λ below; docs/law.md §7.3; checked in controller_config)
     e_lam_dot = -th["alpha"] * X.e_lam + th["Lambda_lambda"] * lam_tilde
     q_r = cs.vertcat(X.e_lam, q2d_dot + Lam * e_p)             # q_r = [e_λ; q̇2d + Λ e_p]
     s = cs.vertcat(X.e_lam, e_p_dot + Lam * e_p)               # s = q_r − E2^T q̇2
     q_r_dot = cs.vertcat(e_lam_dot, q2d_ddot + Lam * e_p_dot)  # q̇_r = [ė_λ; q̈2d + Λ ė_p]
     v = F.T @ q_r                              # regressor arguments v = T q_r,
     a = F.Tdot @ q_r + F.T @ q_r_dot           # a = Ṫ q_r + T q̇_r
-    # Departure (control_law.md §6): ρ = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u)), the paper's is
+    # Departure (docs/law.md §6): ρ = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u)), the paper's is
     # u + v_ρ t, uncapped, which under sampled control makes the robust terms chatter. The cap is
     # smooth: same value and slope as the paper's at t = 0, tending to ρ_max. A hard cap
     # min(u + v_ρ t, ρ_max) makes ρ̇ jump to 0, and w0 carries ρ̇ (ΔN̄ + η2) P z̃1, so the torque

@@ -1,7 +1,7 @@
-"""Step 2 — the virtual control z2d for ż1 (paper §3.2, eq. 14; control_law.md §3).
+"""Step 2 — the virtual control z2d for ż1 (paper §3.2, eq. 14; docs/law.md §3).
 
     z̃1 = z1d − z1,   z1 = K q_m,   ż1 = K q̇_m               (measured)
-    N0  = [ż1d]_0 = L_f0 z1d = (∂z1d/∂X) f0 + ∂z1d/∂t          (control_law.md §5)
+    N0  = [ż1d]_0 = L_f0 z1d = (∂z1d/∂X) f0 + ∂z1d/∂t          (docs/law.md §5)
     z2d = N0 + β1 z̃1 + T s + (ΔN̄ + η2) tanh(ρ z̃1)            (14)
 
 N0 is the Lie derivative of z1d along the nominal vector field f0 (reduced.py),
@@ -32,7 +32,7 @@ def nominal_field(F: PaperFrame, s1: Step1, th: dict):
     (the second block of q̇_r). With w = 1 the part of ż1d left to ΔN is
     ``(∂z1d/∂q̇2)(q̈2 − q̈2_r) = −(∂z1d/∂q̇2) ṡ2``, which vanishes with the tracking
     error, instead of the mass error's bias through M_⁻¹ that dominates ΔN with
-    w = 0 (control_law.md §5: |ΔN| ≈ (8, 100)).
+    w = 0 (docs/law.md §5: |ΔN| ≈ (8, 100)).
     """
     X = F.X
     n, m = X.n, X.m

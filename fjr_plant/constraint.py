@@ -3,7 +3,7 @@
 A shape (:class:`Constraint`; :class:`LineConstraint` ``"line"`` and :class:`CircleConstraint`
 ``"circle"``, by kind in :data:`KINDS`, made by :func:`make_constraint`) gives only its residual
 ``σ(x; c)`` at the end-effector position and its parameters; everything else — ``A = ∂σ/∂q``,
-``Ȧ q̇``, Ω', J, T, Ṫ (:class:`Partition`, control_law.md §1) and the numeric geometry of
+``Ȧ q̇``, Ω', J, T, Ṫ (:class:`Partition`, docs/law.md §1) and the numeric geometry of
 :class:`Surface` — is derived from it by differentiation: the constraint is the one source of
 geometry. Sign convention (on :class:`Constraint`): σ > 0 on the robot's side, λ > 0 means the
 end effector presses on the surface. The paper's wall has the opposite sign (the departure is
@@ -418,9 +418,9 @@ class Partition:
     The robot model stays in ordinary joint order; ``perm`` maps it to the paper's
     (dependent, independent) order: ``q_paper = q[perm]``. For the paper's two-link
     demo the dependent joint is the elbow (ordinary index 1) and the independent one
-    the shoulder (index 0), so ``perm = [1, 0]`` (control_law.md §1).
+    the shoulder (index 0), so ``perm = [1, 0]`` (docs/law.md §1).
 
-    Quantities (control_law.md §1), all in the paper's order, built from ``A``:
+    Quantities (docs/law.md §1), all in the paper's order, built from ``A``:
 
         Ω' = −A1⁻¹ A2,   J = [Ω'; I],   T = [[I, Ω'], [0, I]],
         Ṫ = [[0, d(Ω')/dt], [0, 0]],   d(Ω')/dt = −A1⁻¹(Ȧ1 Ω' + Ȧ2)

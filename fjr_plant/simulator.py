@@ -4,9 +4,9 @@
 with τ held: classical RK4 with fixed sub-steps (:func:`build_period`) on the index-1 KKT form
 of (2)–(3) (:func:`build_ode`), each sub-step projected back onto the constraint manifold
 (:func:`build_projection`), the whole period one generated C function; :func:`build_outputs`
-gives what the plant measures (:class:`Outputs`). The scheme is a documented choice (issue #2
-§3), each part described at its function. Deterministic: fixed steps, no adaptivity, same
-inputs → same bits.
+gives what the plant measures (:class:`Outputs`). The scheme is ours (the paper gives none:
+docs/law.md §6), each part described at its function. Deterministic: fixed steps, no
+adaptivity, same inputs → same bits.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The planar arm as URDF, and a user's URDF read back into our planar model (issue #8 §3).
+"""The planar arm as URDF, and a user's URDF read back into our planar model.
 
 :func:`planar_arm_urdf` writes exactly the arm of :mod:`fjr_plant.model` — n links of
 lengths ``a_i``, joints about z (continuous: no limits), angles cumulative from the base

@@ -1,6 +1,6 @@
 # Constraint state of the simulated plant: what no standard message carries.
 # Sign convention: sigma(q) >= 0 on the robot's side of the surface, sigma = 0 on it;
-# multipliers > 0 means the end effector presses on the surface (control_law.md §1).
+# multipliers > 0 means the end effector presses on the surface (docs/law.md §1).
 std_msgs/Header header
 # index of this state among those published (0, 1, 2, ...): an observer counts what it missed
 uint64 sequence

@@ -1,5 +1,5 @@
 # State of the smooth sliding-mode backstepping controller, for a person tuning it.
-# Paper notation (control_law.md): e_p = q2d - q2, lambda_tilde = lambda_d - lambda,
+# Paper notation (docs/law.md): e_p = q2d - q2, lambda_tilde = lambda_d - lambda,
 # s = [e_lambda; e_p_dot + Lambda e_p], z1_tilde = z1d - z1, z2_tilde = z2d - z1_dot.
 uint8 STATUS_OK = 0
 uint8 STATUS_WAITING = 1
@@ -29,7 +29,7 @@ float64[] z1_tilde
 float64[] z2_tilde
 # robust gain rho(t) = u + v_rho t (capped)
 float64 rho
-# composite Lyapunov function V3 (control_law.md §6 weighting)
+# composite Lyapunov function V3 (docs/law.md §6 weighting)
 float64 v3
 # law output before limits, and the torque actually commanded (N*m), rotor order
 float64[] tau_raw

@@ -7,7 +7,7 @@ schemas' defaults with those three keys. Figures asserted below were measured on
 cases 5× the nominal case).
 
 **The Lyapunov criterion, and why it is not "V3 → 0".** With exact parameters the
-analysis of control_law.md §2–§4 and §6 (V3 weighted by J_m K⁻¹) gives, along the
+analysis of docs/law.md §2–§4 and §6 (V3 weighted by J_m K⁻¹) gives, along the
 true closed loop and with nothing dropped,
 
     V̇3 = −W + Π,

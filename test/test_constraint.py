@@ -67,7 +67,8 @@ def circle_normal(x, c):
 
 
 class OldGeometry:
-    """The recorder's Geometry before issue #8 (numpy kinematics, line only), verbatim."""
+    """The recorder's Geometry before the drawing was derived from the constraint (numpy kinematics, line
+    only), verbatim."""
 
     def __init__(self, link_lengths, normal_angle, offset, dependent):
         self.a = np.asarray(link_lengths, float)

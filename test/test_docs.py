@@ -1,13 +1,17 @@
 """The docs travel with the code and stay in step with it.
 
 * docs/parameters.md is exactly what tools/param_tables.py writes from the schemas now, and each
-  of its tables has as many cells in every row as in its header (a ``|`` inside a cell is escaped).
+  of its tables has as many cells in every row as in its header (a ``|`` inside a cell is escaped);
+* no tracked file sends its reader outside the repository: to the team's shared folder, to the
+  restatement of the law that lived there (``control_law.md``, now docs/law.md), or to an issue
+  number a clone cannot open.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import re
+import subprocess
 
 import pytest
 
@@ -52,3 +56,31 @@ def test_parameter_tables_are_well_formed():
         cells = [len(re.split(r"(?<!\\)\|", row)) for row in rows]
         assert set(cells) == {cells[0]}, [(row[:60], n) for row, n in zip(rows, cells) if n != cells[0]]
 
+
+# Files being rewritten on another branch that still carry such references; each leaves this set when
+# it is repointed (the test fails while a listed file is already clean, so the set cannot go stale).
+PENDING = {"Makefile", "README.md", "fjr_common/rt_loop.py", "bench/bench_realtime.py"}
+
+DEAD_END = re.compile(r"shared/(notes|design|paper)|\.\./shared|control_law\.md|issue #\d", re.I)
+
+
+def test_no_reference_outside_the_repository():
+    listed = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True, text=True)
+    files = [f for f in listed.stdout.split("\0") if f]
+    if listed.returncode != 0 or not files:
+        pytest.skip(f"not a git checkout: {listed.stderr.strip()}")
+    hits: dict[str, list[str]] = {}
+    for name in files:
+        path = REPO / name
+        if name == "test/test_docs.py" or not path.is_file() or path.suffix in (".png", ".rrd", ".mcap", ".npz"):
+            continue
+        try:
+            text = path.read_text()
+        except UnicodeDecodeError:
+            continue
+        for i, line in enumerate(text.splitlines(), 1):
+            if DEAD_END.search(line):
+                hits.setdefault(name, []).append(f"{i}: {line.strip()[:100]}")
+    unexpected = {k: v for k, v in hits.items() if k not in PENDING}
+    assert not unexpected, unexpected
+    assert not (PENDING - set(hits)), f"clean now, remove from PENDING: {sorted(PENDING - set(hits))}"

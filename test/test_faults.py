@@ -1,4 +1,4 @@
-"""Faults (issue #10 §1): what the closed loop does when a part of it fails, on real processes.
+"""Faults: what the closed loop does when a part of it fails, on real processes.
 
 Every test runs the installed executables (``install/fjr/lib/fjr/*``, what ``ros2 run fjr``
 starts) on the module's own ROS_DOMAIN_ID, localhost only (conftest.py), with

@@ -1,4 +1,4 @@
-"""Malformed traffic (issue #10 §2): a property-based fuzz of both nodes on a live loop.
+"""Malformed traffic: a property-based fuzz of both nodes on a live loop.
 
 The loop: the real plant (``timing_mode:=realtime`` at 1 kHz, config/tuned.yaml) and the
 real controller (``use_sim_time:=false``), both from the colcon install, both with

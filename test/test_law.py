@@ -7,7 +7,7 @@ References used here, none of which re-runs the code under test:
   with q̇_m) is integrated with scipy's DOP853 (rtol = atol = 1e-13) from states of a
   real closed-loop run; an 8th-order central difference of t ↦ z1d(X(t), t) and
   t ↦ z2d(X(t), t) at t0, for several steps h (the best taken), must equal N0 and w0.
-* **w0 term by term** (control_law.md §4): ``[Ṅ0]_0 + T [ṡ]_0 + Ṫ s + ρ̇ (ΔN̄ + η2) P z̃1 +
+* **w0 term by term** (docs/law.md §4): ``[Ṅ0]_0 + T [ṡ]_0 + Ṫ s + ρ̇ (ΔN̄ + η2) P z̃1 +
   E (N0 − ż1)``, assembled in numpy from separately evaluated pieces, ρ̇ = v_ρ before
   the cap and 0 after it.
 * **Each step restated in numpy** (eqs. 7, 14, 18–21) from the model's numeric M, C, G,
@@ -278,7 +278,7 @@ def test_w0_equals_term_by_term_formula(capped, nominal_reference):
         e = rel_err(w0, w0_ref)
         worst = max(worst, e)
         assert e < 1e-12, (e, w0, w0_ref)
-        # the printed w0's three departures (control_law.md §4) are far outside this
+        # the printed w0's three departures (docs/law.md §4) are far outside this
         # tolerance: −Ṫ s for +Ṫ s; no ρ̇ on (ΔN̄ + η2) P z̃1; (ρ + β1)(N0 − ż1) for E (N0 − ż1)
         tol = 1e-12 * np.abs(w0_ref).max()
         for j, d in enumerate((2 * Tdot @ s, (1 - rho_dot) * bnd * (P @ z1t),

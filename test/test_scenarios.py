@@ -1,4 +1,4 @@
-"""Other arms and other surfaces than the paper's (issue #8 §2): the scenario files
+"""Other arms and other surfaces than the paper's: the scenario files
 config/circle.yaml (the paper's two-link arm on the outside of a circle) and
 config/three_link.yaml (a three-link arm on the paper's wall, two motion coordinates).
 

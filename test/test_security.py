@@ -1,4 +1,4 @@
-"""Issue #10 §5, security and isolation: what the ROS 2 wheels in .venv can and cannot do.
+"""Security and isolation (docs/security.md): what the ROS 2 wheels in .venv can and cannot do.
 
 Measured here (see docs/security.md):
 
