@@ -32,7 +32,7 @@ def _prefix() -> Path:
 
 def test_messages_import_from_install():
     import fjr
-    from fjr.msg import ConstraintState, ControllerState  # noqa: F401
+    from fjr.msg import ConstraintState, ControllerState  # noqa: F401 - that they import is the test
 
     # The generated `fjr` package must be the installed one: a Python package named
     # `fjr` in the repo would shadow it (ros2/rosidl_python#141).

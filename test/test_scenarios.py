@@ -146,7 +146,7 @@ def test_a_circle_run_draws(tmp_path):
 def _ros():
     pytest.importorskip("rclpy")
     try:
-        import fjr.msg  # noqa: F401
+        import fjr.msg  # noqa: F401 - only whether the built messages import
     except ImportError:
         pytest.skip("fjr messages not built (make build, tools/env.sh)")
 
