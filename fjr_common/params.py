@@ -1,7 +1,7 @@
 """One parameter schema per node: type, default, bounds, description.
 
 The YAML files (ROS ``ros__parameters`` format), the nodes' ``declare_parameter``
-calls, validation and the README's parameter tables all come from a
+calls, validation and the parameter tables of docs/parameters.md all come from a
 :class:`Schema`. This module is ROS-free so the offline tools read the very same
 files with the very same checks.
 
