@@ -57,7 +57,8 @@ CONTROLLER_SCHEMA = Schema("controller", [
     _vec("beta2", [5.0, 5.0], "β2, step 3 (paper 5 I).", "", 0.0, 1e6, law="joint"),
     Param("Lambda", "double[]", [20.0], "Λ per independent joint (paper 20).", min=0.0, max=1e6, law="independent"),
     Param("Lambda_lambda", "double[]", [2.0], "Λ_λ per constraint row (paper: open; study: 2 — larger "
-          "makes the 1 kHz loop ring; the family's choices: config/*.yaml, bench/results/tuning.json).", min=-1e6, max=1e6, law="row"),
+          "makes the 1 kHz loop ring; the family's choices: config/*.yaml, bench/results/tuning.json).",
+          min=-1e6, max=1e6, law="row"),
     Param("alpha", "double[]", [2.0], "α, force filter pole, per row (paper: open; study: 2).", min=0.0, max=1e6,
           unit="1/s", law="row"),
     Param("force_filter_orientation", "string", "as_given",
@@ -71,9 +72,11 @@ CONTROLLER_SCHEMA = Schema("controller", [
     _vec("dphi_bar", [0.3, 0.3], "Δφ̄ ≥ |Δφ| per link mass (paper: open).", "kg", 0.0, 1e6, law="link"),
     _vec("dN_bar", [1.0, 1.0], "ΔN̄ per joint (paper: open).", "", 0.0, 1e9, law="joint"),
     _vec("dw_bar", [1.0, 1.0], "Δw̄ per joint (paper: open).", "", 0.0, 1e9, law="joint"),
-    Param("u", "double", 1.0, "ρ(t) = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u)): u (paper: open).", min=0.0, max=1e6, law="scalar"),
+    Param("u", "double", 1.0, "ρ(t) = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u)): u (paper: open).",
+          min=0.0, max=1e6, law="scalar"),
     Param("v_rho", "double", 2.0, "v_ρ, the initial slope of ρ (paper: open; ours: 2 — a fast ramp (20) raises ρ "
-          "during the start transient and diverged with estimates 0.8 or one period of delay).", min=0.0, max=1e6, unit="1/s", law="scalar"),
+          "during the start transient and diverged with estimates 0.8 or one period of delay).",
+          min=0.0, max=1e6, unit="1/s", law="scalar"),
     Param("rho_max", "double", 5.0, "Smooth cap on ρ (ours; paper: uncapped; study: 5 — above ~20 the 1 kHz "
           "torque chatters or diverges).", min=0.0, max=1e12, law="scalar"),
     Param("nominal_acceleration", "string", "model",
@@ -88,8 +91,8 @@ CONTROLLER_SCHEMA = Schema("controller", [
           "0 = off, the measured angles as the paper. For encoder noise; sampled loop only (the continuous "
           "mode has exact measurements).", min=0.0, max=1e4, unit="Hz"),
     Param("delta_weighted", "bool", False, "δ's tanh argument: false = E^T z̃2 (paper), true = "
-          "E^T J_m0 K⁻¹ z̃2 (control_law.md §4).", law="scalar"),
-    # controller kind and the baselines' gains (fjr_control/baselines.py; issue #9)
+          "E^T J_m0 K⁻¹ z̃2 (docs/law.md §4).", law="scalar"),
+    # controller kind and the baselines' gains (fjr_control/baselines.py)
     Param("kind", "string", "smooth_sliding_mode",
           "Controller: 'smooth_sliding_mode' = the paper's three-step law (law.py; its robust terms off is "
           "parameter values: dphi_bar = eta1 = dN_bar = eta2 = dw_bar = eta3 = eta4 = 0); "
@@ -114,14 +117,16 @@ CONTROLLER_SCHEMA = Schema("controller", [
           unit="N·m·s/rad", law="independent"),
     Param("pdpi_force_kp", "double[]", [0.0863], "pd_pi: λ_c = λd + kp λ̃ + ki ∫λ̃, kp per constraint row.",
           min=0.0, max=1e6, law="row"),
-    Param("pdpi_force_ki", "double[]", [1.61], "pd_pi: ki per constraint row.", min=0.0, max=1e6, unit="1/s", law="row"),
+    Param("pdpi_force_ki", "double[]", [1.61], "pd_pi: ki per constraint row.", min=0.0, max=1e6, unit="1/s",
+          law="row"),
     _vec("pdpi_rotor_kp", [244.0, 244.0], "pd_pi: inner loop kr (θ_d − q_m), θ_d = q + K⁻¹ τ_link.", "N·m/rad",
          0.0, 1e6, law="joint"),
     _vec("pdpi_rotor_kd", [4.86, 4.86], "pd_pi: rotor-side damping −dr q̇_m.", "N·m·s/rad", 0.0, 1e6, law="joint"),
     # references
     Param("reference.q2d.offset", "double[]", [math.pi / 4], "q2d = offset + amplitude sin(omega t + phase).",
           min=-10.0, max=10.0, unit="rad", law="independent"),
-    Param("reference.q2d.amplitude", "double[]", [math.pi / 24], "", min=-10.0, max=10.0, unit="rad", law="independent"),
+    Param("reference.q2d.amplitude", "double[]", [math.pi / 24], "", min=-10.0, max=10.0, unit="rad",
+          law="independent"),
     Param("reference.q2d.omega", "double[]", [math.pi], "", min=0.0, max=1e3, unit="rad/s", law="independent"),
     Param("reference.q2d.phase", "double[]", [0.0], "", min=-10.0, max=10.0, unit="rad", law="independent"),
     Param("reference.lambda_d.offset", "double[]", [5.0], "λd = offset + amplitude sin(omega t + phase).",

@@ -32,7 +32,7 @@ def _prefix() -> Path:
 
 def test_messages_import_from_install():
     import fjr
-    from fjr.msg import ConstraintState, ControllerState  # noqa: F401
+    from fjr.msg import ConstraintState, ControllerState  # noqa: F401 - that they import is the test
 
     # The generated `fjr` package must be the installed one: a Python package named
     # `fjr` in the repo would shadow it (ros2/rosidl_python#141).
@@ -184,6 +184,18 @@ def test_package_registered_in_ament_index():
     assert (share / "msg" / "ControllerState.msg").is_file()
 
 
+def test_one_version_in_package_xml_and_setup_py():
+    """package.xml (colcon, ament index) and setup.py (pip) state the same version."""
+    import subprocess
+    import sys
+    import xml.etree.ElementTree as ET
+
+    xml_version = ET.parse(REPO / "package.xml").getroot().findtext("version")
+    p = subprocess.run([sys.executable, "setup.py", "--version"], cwd=REPO, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert xml_version and p.stdout.strip().splitlines()[-1] == xml_version, (xml_version, p.stdout)
+
+
 # ------------------------------------------------------------------------ DDS transport
 
 
@@ -256,7 +268,7 @@ def test_pip_install_gives_the_ros_free_core(tmp_path):
                    check=True, capture_output=True, text=True, cwd=tmp_path)
     sys.path.insert(0, str(repo))
     try:
-        from setup import ROS_MODULES  # noqa: E402  (the list setup.py excludes)
+        from setup import ROS_MODULES  # the list setup.py excludes
     finally:
         sys.path.pop(0)
     installed = {str(p.relative_to(target).with_suffix("")).replace("/", ".")

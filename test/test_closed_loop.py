@@ -7,7 +7,7 @@ schemas' defaults with those three keys. Figures asserted below were measured on
 cases 5× the nominal case).
 
 **The Lyapunov criterion, and why it is not "V3 → 0".** With exact parameters the
-analysis of control_law.md §2–§4 and §6 (V3 weighted by J_m K⁻¹) gives, along the
+analysis of docs/law.md §2–§4 and §6 (V3 weighted by J_m K⁻¹) gives, along the
 true closed loop and with nothing dropped,
 
     V̇3 = −W + Π,
@@ -205,7 +205,8 @@ def test_lyapunov_identity_and_bound():
     # the printed weighting breaks the identity by exactly the cross term (measured: 816, and
     # 1.3e-4 once the cross term is taken off)
     assert np.abs(resid_p[ok]).max() > 1e3 * np.abs(resid[ok]).max()
-    np.testing.assert_allclose(resid_p[ok], cross[ok], atol=1e-5 * np.abs(cross[ok]).max() + 2 * np.abs(resid[ok]).max())
+    np.testing.assert_allclose(resid_p[ok], cross[ok],
+                               atol=1e-5 * np.abs(cross[ok]).max() + 2 * np.abs(resid[ok]).max())
     # the comparison bound holds (to the discretisation of Π⁺); measured c = 19.7 1/s,
     # max Π⁺ = 795, V3 − envelope ≤ 0 everywhere
     assert viol <= 1e-6 * V.max()

@@ -67,7 +67,8 @@ def circle_normal(x, c):
 
 
 class OldGeometry:
-    """The recorder's Geometry before issue #8 (numpy kinematics, line only), verbatim."""
+    """The recorder's Geometry before the drawing was derived from the constraint (numpy kinematics, line
+    only), verbatim."""
 
     def __init__(self, link_lengths, normal_angle, offset, dependent):
         self.a = np.asarray(link_lengths, float)
@@ -443,7 +444,7 @@ def test_recorder_draws_the_circle_with_the_arm(tmp_path):
     with pytest.raises(ValueError, match="constraint_params"):
         Geometry(constraint_kind="circle")
     with pytest.raises(ValueError, match="normal_at"):
-        geo.normal
+        geo.normal  # noqa: B018 - reading the property is what raises
     assert geo.surface_label == "|x − c| = r"
 
     path = tmp_path / "circle.rrd"
