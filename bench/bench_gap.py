@@ -19,11 +19,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402 - after the path
+import numpy as np
 
-from bench.common import write_results  # noqa: E402
-from fjr_control.controller import SampledController  # noqa: E402
-from fjr_control.sim import _prepare, load_config  # noqa: E402
+from bench.common import write_results
+from fjr_control.controller import SampledController
+from fjr_control.sim import _prepare, load_config
 
 GAPS_MS = (0, 5, 10, 20, 50, 100, 200, 500, 1000)
 WATCHDOG_PERIODS = 3          # the plant's command_timeout_periods default

@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import write_results  # noqa: E402
+from common import write_results
 
-from fjr_control.demo import run_demo  # noqa: E402
+from fjr_control.demo import run_demo
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,14 +99,16 @@ def row(s: dict) -> dict:
             "max_abs_position_error_rad": w.get("max_abs_position_error_rad"),
             "max_abs_force_error_N": w.get("max_abs_force_error_N"),
             "torque_total_variation_Nm_per_s": w.get("torque_total_variation_Nm_per_s"),
-            "on_time_fraction": rt.get("on_time_fraction"), "answered_in_time_fraction": rt.get("answered_in_time_fraction"),
+            "on_time_fraction": rt.get("on_time_fraction"),
+            "answered_in_time_fraction": rt.get("answered_in_time_fraction"),
             "late_ticks": rt.get("late_ticks"), "command_timeouts": rt.get("command_timeouts"),
             "command_latency_ms": rt.get("command_latency_ms"), "recorder_missed": missed,
             "processes": procs, "cpu_total_cores": sum(p["cpu_cores"] for p in procs.values()) if procs else None}
 
 
 def soak(config: Path, seconds: float) -> int:
-    """`make soak`: one long realtime run with SCHED_FIFO; the figures of issue #10 §4."""
+    """`make soak`: one long realtime run with SCHED_FIFO: memory slopes, constraint drift, late ticks, messages
+    published vs recorded."""
     work = Path(tempfile.mkdtemp(prefix="fjr-soak-"))
     s = one(config, "realtime", seconds, 10, work, "soak")
     r = row(s)
@@ -219,12 +221,14 @@ def main(argv=None) -> int:
             rss = "/".join(f"{pr[n]['rss_mb_at_end']:.0f}" for n in ("plant", "controller", "recorder") if n in pr)
             tv = "/".join(f"{x:.1f}" for x in r["torque_total_variation_Nm_per_s"] or [])
             print(f"{key:<14} {i:>3} {r['max_abs_position_error_rad'] or float('nan'):>10.3e} "
-                  f"{r['max_abs_force_error_N'] or float('nan'):>9.2e} {tv:>11} {100 * (r['on_time_fraction'] or 0):>7.2f}% "
-                  f"{100 * (r['answered_in_time_fraction'] or 0):>8.2f}% {lat.get('p50_ms', 0):>6.3f}/{lat.get('p99_ms', 0):.3f}/"
+                  f"{r['max_abs_force_error_N'] or float('nan'):>9.2e} {tv:>11} "
+                  f"{100 * (r['on_time_fraction'] or 0):>7.2f}% {100 * (r['answered_in_time_fraction'] or 0):>8.2f}% "
+                  f"{lat.get('p50_ms', 0):>6.3f}/{lat.get('p99_ms', 0):.3f}/"
                   f"{lat.get('max_ms', 0):.2f} {sum(r['recorder_missed'].values()):>6} {cpu:>20} {rss:>14} "
                   f"{r['outcome']}")
         e = result["echo"][key]["command_latency_ms"] or {}
-        print(f"{key:<14} echo latency p50/p99/max {e.get('p50_ms', 0):.3f}/{e.get('p99_ms', 0):.3f}/{e.get('max_ms', 0):.2f} ms; "
+        print(f"{key:<14} echo latency p50/p99/max {e.get('p50_ms', 0):.3f}/{e.get('p99_ms', 0):.3f}/"
+              f"{e.get('max_ms', 0):.2f} ms; "
               f"targets met: {targets[key]['met']}")
     print(f"wrote {path}")
     return 0

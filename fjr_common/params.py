@@ -258,7 +258,8 @@ def loop_parameters() -> list[Param]:
               "written at exit."),
         Param("observe_every_n", "int", 0, "Observability off the hot path: the node's own state topic "
               "(the plant's constraint_state, the controller's ~/state) carries every N-th period, and every "
-              "period with news (the plant: a refused or timed-out command, the safe torque on or off, the last state; the controller: a refused, stale or stopped state); the hot path (joint "
+              "period with news (the plant: a refused or timed-out command, the safe torque on or off, the "
+              "last state; the controller: a refused, stale or stopped state); the hot path (joint "
               "states, wrench, command) is never thinned. 0 = auto: every period in lockstep (the plant's "
               "timing_mode; the controller's use_sim_time), every 10th in realtime, where each publish costs "
               "≈ 0.1 ms of a 1 ms period.", min=0, max=1_000_000),

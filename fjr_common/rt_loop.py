@@ -11,7 +11,7 @@ executor instead. Both are tested; the wait-set path uses rclpy's private
 requirements.txt) — keep this module the only place that does.
 
 Also here: the optional real-time scheduling of a loop process (``SCHED_FIFO``, CPU
-affinity) and ``gc.freeze()`` after start-up. Measured costs: shared/notes/realtime_rclpy.md.
+affinity) and ``gc.freeze()`` after start-up. Measured costs: docs/realtime_notes.md.
 """
 
 from __future__ import annotations

@@ -45,7 +45,7 @@ from .supervisor import GAP, REFERENCE, TIME_BASE, Supervisor
 __all__ = ["ControllerNode", "main", "run", "STATE_DEPTH", "COMMAND_DEPTH", "lambda_from_wrench_function"]
 
 STATE_DEPTH = 1               # joint_states / contact_wrench subscriptions (reliable, newest only)
-COMMAND_DEPTH = 10000         # publishers: deep writer history (10 s at 1 kHz) so a starved reliable observer loses nothing
+COMMAND_DEPTH = 10000         # publishers: deep writer history (10 s at 1 kHz), a starved observer loses nothing
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused states
 WATCHDOG_TICKS = 10           # watchdog checks per state_timeout_s
 WAIT_LOG_S = 1.0              # a state waiting this long for its wrench is logged
@@ -648,7 +648,7 @@ class ControllerNode(ManagedLoopNode):
         if self.sup is not None and self.sup.stopped:
             return diag.ERROR, f"stopped by the supervisor: {self.sup.stopped}; re-activate to go on", values
         if not self._active:
-            return diag.WARN, "inactive (lifecycle: " + ("configured" if self._configured else "unconfigured") + ")", values
+            return diag.WARN, f"inactive (lifecycle: {'configured' if self._configured else 'unconfigured'})", values
         if self._stale:
             return diag.ERROR, f"stale: no accepted joint state for over {self.values['state_timeout_s']:g} s", values
         if not self.sc.started:

@@ -741,7 +741,8 @@ def test_malformed_traffic_on_a_live_loop(launch_node, probe, tmp_path):
         from lifecycle_msgs.srv import ChangeState
 
         for tid in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE):
-            res = probe.call(ChangeState, "/controller/change_state", ChangeState.Request(transition=Transition(id=tid)))
+            res = probe.call(ChangeState, "/controller/change_state",
+                             ChangeState.Request(transition=Transition(id=tid)))
             assert res.success, tid
         print("the supervisor stopped the controller during the fuzz (safe command, STOPPED); re-activated: the "
               "recovery is judged from the re-activation")
