@@ -270,6 +270,7 @@ class SampledController:
     def reset(self) -> None:
         """Forget the run: the next state starts it again (start blend, t0, filter)."""
         self.started = False
+        self.answers = 0                          # answers handed out since the (re)start
         self.t0_ns = 0
         self.last_ns: int | None = None
         self.e_lam = np.zeros(self.m)
@@ -341,6 +342,7 @@ class SampledController:
         self._X_valid[:] = self.X
         self.tau_prev[:] = tau
         self._have_prev = True
+        self.answers += 1
         return tau
 
     def saturated(self) -> bool:

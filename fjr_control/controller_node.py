@@ -200,6 +200,7 @@ class ControllerNode(ManagedLoopNode):
         self._stale = False
         self._told_waiting: int | None = None
         self._last_valid_wall: float | None = None
+        self._last_entry: float | None = None
         self._next_watchdog = 0.0
 
         # Messages, allocated once; float64[] fields are refilled in place through numpy views.
@@ -323,10 +324,10 @@ class ControllerNode(ManagedLoopNode):
             elif ns - last > self._max_step_ns:
                 stamp = (f"stamp {ns * 1e-9:.9f} s jumps {(ns - last) * 1e-9:.3g} s ahead of the last accepted "
                          f"(max_stamp_step_s {self.values['max_stamp_step_s']:g})")
-            elif self.sup.gap(ns, last) is not None and not self.sup.wall_gap(time.monotonic(),
-                                                                             self._last_valid_wall):
+            elif (self.sc.answers >= 2 and self.sup.gap(ns, last) is not None
+                  and not self.sup.wall_gap(entry, self._last_entry)):
                 stamp = (f"stamp {ns * 1e-9:.9f} s jumps {(ns - last) * 1e-9:.3g} s ahead of the last accepted "
-                         f"while {time.monotonic() - self._last_valid_wall:.3g} s of wall time passed "
+                         f"while {entry - self._last_entry:.3g} s passed between their arrivals "
                          f"(max_input_gap_s {self.values['max_input_gap_s']:g}): not the next state")
             if stamp is None:
                 self._stamp_refused_since = None
@@ -346,7 +347,9 @@ class ControllerNode(ManagedLoopNode):
                     self._stamp_refused_since = None
                     if self._restart(f"{TIME_BASE}: {stamp} for more than state_timeout_s"):
                         return
-        if reason is None and self.sc.started:
+        # the (re)start's own first answer is slow (the start blend's set-up, 10–30 ms): the state after
+        # it may come late; gaps count from the second answer on, or a start would re-start itself
+        if reason is None and self.sc.answers >= 2:
             gap = self.sup.gap(ns, self.sc.last_ns)
             if gap is not None and self._restart(f"{GAP} of {gap:.3g} s (max_input_gap_s "
                                                  f"{self.values['max_input_gap_s']:g})"):
@@ -444,6 +447,7 @@ class ControllerNode(ManagedLoopNode):
         if self._keep_latencies:
             self._latencies.append(latency)
         self._last_valid_wall = time.monotonic()
+        self._last_entry = entry                 # arrival (perf_counter) of the last answered state: gaps
         if self._stale:
             self._stale = False
             self.get_logger().info(f"joint states are back at {ns * 1e-9:.6f} s")

@@ -705,8 +705,18 @@ def test_use_sim_time_true_against_realtime_plant_converges(sim_time_run):
     t = np.array([stamp_ns(m) - stamp_ns(st[0]) for m in st]) * 1e-9
     blend = CV["start.blend_time_s"]
     e_max, l_max = window_max(t, ep, blend + 0.5, np.inf), window_max(t, lt, blend + 0.5, np.inf)
+    # how well the host kept the loop's time: answers published within one period of their state
+    pub = dict(zip(bag.stamps.tolist(), bag.cs_pub))
+    lat = np.array([w - pub[int(x)] for x, w in zip(bag.labels, bag.cmd_pub) if int(x) in pub])
+    in_time = float(np.mean(lat <= 1.0 / PV["rate_hz"])) if lat.size else 0.0
     print(f"\n[4c convergence] after the blend + 0.5 s: max |e_p| {e_max:.2e} rad, max |λ̃| {l_max:.2e} N "
-          f"(bounds 1e-2 / 5e-2); plant {bag.cs[-1].command_timeouts} command timeouts")
+          f"(bounds 1e-2 / 5e-2); plant {bag.cs[-1].command_timeouts} command timeouts; {100 * in_time:.1f} % "
+          "answered within a period")
+    # safe on any host: within the supervisor's tracking bounds (no divergence, no re-start)
+    assert e_max < CV["restart_position_error"] and l_max < CV["restart_force_error"], (e_max, l_max)
+    if in_time < 0.95:   # the accuracy below is that of a loop that keeps its time; this host did not
+        pytest.skip(f"only {100 * in_time:.1f} % of the answers came within a period on this host: the "
+                    f"accuracy bound (1e-2 rad / 5e-2 N) is not judged (max |e_p| {e_max:.2e}, |λ̃| {l_max:.2e})")
     assert e_max < 1e-2 and l_max < 5e-2, (e_max, l_max)
 
 

@@ -125,7 +125,7 @@ def _gap_run(pv, cv, gap_s: float, supervise: bool, t_gap: float = 3.0, T: float
             continue
         sc.q[:], sc.q2dot[:], sc.qm[:], sc.qmd[:], sc.lam[:] = o.q, o.qd[ind], o.qm, o.qmd, o.lam
         ns = round(o.t * 1e9)
-        if supervise and sc.started and sup.gap(ns, sc.last_ns) is not None:
+        if supervise and sc.answers >= 2 and sup.gap(ns, sc.last_ns) is not None:
             sup.restart(GAP)
             sc.reset()
             restarts += 1
