@@ -14,7 +14,8 @@ from setuptools.command.build_py import build_py
 # Modules that import rclpy or ROS messages: built by colcon only, never by pip.
 ROS_MODULES = {"fjr_common.ros_params", "fjr_common.rt_loop", "fjr_common.diagnostics", "fjr_common.managed",
                "fjr_plant.plant_node", "fjr_control.controller_node", "fjr_control.recorder_node",
-               "fjr_control.demo", "fjr_control.bag"}
+               "fjr_control.demo", "fjr_control.bag",
+               "fjr_common.ros_cli", "fjr_common.param_cli", "fjr_common.lifecycle_cli"}
 
 
 class BuildCore(build_py):
