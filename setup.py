@@ -26,6 +26,7 @@ class BuildCore(build_py):
 
 
 if __name__ == "__main__":                  # importable: test_build.py reads ROS_MODULES
+    from fjr_common.extras import EXTRAS    # ROS-free, imports only importlib
     setup(
         name="fjr",
         version="0.2.0",
@@ -35,7 +36,8 @@ if __name__ == "__main__":                  # importable: test_build.py reads RO
         packages=["fjr_common", "fjr_plant", "fjr_control"],
         cmdclass={"build_py": BuildCore},
         install_requires=["numpy>=2.0", "scipy>=1.13", "casadi>=3.6", "pyyaml>=6.0"],
-        extras_require={"viz": ["rerun-sdk>=0.41", "matplotlib>=3.8"]},
+        # the optional modules of the offline tools (fjr_common/extras.py: fjr-figures, fjr-sim --rrd)
+        extras_require={extra: sorted(dists.values()) for extra, dists in EXTRAS.items()},
         entry_points={"console_scripts": [
             "fjr-sim = fjr_control.sim:main",
             "fjr-figures = fjr_control.figures:main",

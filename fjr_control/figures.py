@@ -13,13 +13,18 @@ import argparse
 import sys
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from fjr_common.extras import EXIT_MISSING_EXTRA, MissingExtra, require
 
-from .rundata import RunData  # noqa: E402
+from .rundata import RunData
+
+try:                                  # the 'viz' extra: `pip install .` alone has no matplotlib
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+except ModuleNotFoundError:           # make_figures() raises MissingExtra, main() says which extra
+    plt = None
 
 __all__ = ["make_figures", "main", "FIGURES"]
 
@@ -77,6 +82,7 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
     (blended) reference differs it is drawn dotted. Time axis 0 – ``t_max`` (10 s as in the
     paper; ``--t-max``).
     """
+    require("fjr-figures", "plotting", "viz", ["matplotlib"])
     rd = run if isinstance(run, RunData) else RunData.load(run)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -169,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     try:
         paths = make_figures(a.run, a.out or Path(a.run).parent, t_max=a.t_max)
+    except MissingExtra as e:
+        print(e, file=sys.stderr)
+        return EXIT_MISSING_EXTRA
     except (OSError, KeyError, ValueError) as e:
         print(f"fjr-figures: {a.run}: {e}", file=sys.stderr)
         return 1

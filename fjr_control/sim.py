@@ -21,6 +21,7 @@ import casadi as cs
 import numpy as np
 
 from fjr_plant.codegen import compile_function
+from fjr_common.extras import EXIT_MISSING_EXTRA, MissingExtra, require
 from fjr_common.params import ParameterError, load_yaml_section
 from fjr_plant.description import ROBOT_DESCRIPTION
 from fjr_plant.plant_config import PLANT_SCHEMA, Plant, build_plant
@@ -279,7 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--continuous-substeps", type=int, default=50, help="RK4 steps per control period")
     ap.add_argument("--out", default="out", help="output folder (default out/)")
     ap.add_argument("--name", default=None, help="run name (default: config file stem)")
-    ap.add_argument("--rrd", action="store_true", help="also write an .rrd (Rerun) per mode")
+    ap.add_argument("--rrd", action="store_true",
+                    help="also write an .rrd (Rerun) per mode (needs the 'viz' extra: pip install '.[viz]')")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=YAML",
                     help="override a parameter, e.g. --set controller.rho_max=50")
     ap.add_argument("--delay-periods", type=int, default=0,
@@ -292,6 +294,12 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.delay_periods < 0 or a.angle_noise < 0 or a.force_noise < 0:
         ap.error("--delay-periods, --angle-noise and --force-noise must be ≥ 0")
+    if a.rrd:                       # before the runs: not after minutes of simulation
+        try:
+            require("fjr-sim", "--rrd", "viz")
+        except MissingExtra as e:
+            print(e, file=sys.stderr)
+            return EXIT_MISSING_EXTRA
     import yaml
     overrides: dict = {"plant": {}, "controller": {}}
     for item in a.set:

@@ -236,15 +236,12 @@ def test_constraint_state_over_dds():
         context.try_shutdown()
 
 
-def test_pip_install_gives_the_ros_free_core(tmp_path):
-    """`pip install .` (setup.py) installs fjr_common, fjr_plant and fjr_control without their ROS
-    modules, and the core imports and runs there with no ROS on the path."""
+def _pip_install_core(repo: Path, tmp_path: Path) -> Path:
+    """`pip install .` of a copy of the ROS-free core into ``tmp_path/site``; that folder."""
+    import shutil
     import subprocess
     import sys
 
-    import shutil
-
-    repo = Path(__file__).resolve().parents[1]
     src, target = tmp_path / "src", tmp_path / "site"
     src.mkdir()
     shutil.copy(repo / "setup.py", src)               # a copy: pip builds in the source tree
@@ -253,6 +250,56 @@ def test_pip_install_gives_the_ros_free_core(tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
                     "--disable-pip-version-check", "--target", str(target), str(src)],
                    check=True, capture_output=True, text=True, cwd=tmp_path)
+    return target
+
+
+def _python_with(dist_requirements: list[str], folder: Path) -> Path:
+    """A fresh venv (no system site-packages, no pip) in ``folder`` holding exactly the distributions
+    that ``dist_requirements`` (Requires-Dist lines) pull in, linked from this venv; its python.
+
+    What `pip install .` (or `.[viz]`) would bring, without downloading anything: a module that
+    only this venv has (matplotlib, rerun, rclpy, ...) is really missing there.
+    """
+    import subprocess
+    import sys
+    import sysconfig
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True)
+    site = Path(subprocess.run([str(folder / "bin" / "python"), "-c", "import sysconfig; "
+                                "print(sysconfig.get_paths()['purelib'])"], check=True, capture_output=True,
+                               text=True).stdout.strip())
+    here = Path(sysconfig.get_paths()["purelib"])
+    todo = [(Requirement(r), ()) for r in dist_requirements]
+    done: set[str] = set()
+    while todo:
+        req, extras = todo.pop()
+        if req.marker is not None and not any(req.marker.evaluate({"extra": e}) for e in (extras or ("",))):
+            continue
+        name = canonicalize_name(req.name)
+        if name in done:
+            continue
+        done.add(name)
+        dist = metadata.distribution(req.name)
+        tops = {Path(f).parts[0] for f in dist.files or () if not str(f).startswith("..")}
+        for top in tops:
+            if (here / top).exists() and not (site / top).exists():
+                (site / top).symlink_to(here / top)
+        todo += [(Requirement(r), tuple(req.extras)) for r in dist.requires or ()]
+    return folder / "bin" / "python"
+
+
+def test_pip_install_gives_the_ros_free_core(tmp_path):
+    """`pip install .` (setup.py) installs fjr_common, fjr_plant and fjr_control without their ROS
+    modules, and the core imports and runs there with no ROS on the path."""
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    target = _pip_install_core(repo, tmp_path)
     sys.path.insert(0, str(repo))
     try:
         from setup import ROS_MODULES  # noqa: E402  (the list setup.py excludes)
@@ -263,15 +310,91 @@ def test_pip_install_gives_the_ros_free_core(tmp_path):
     source = {str(p.relative_to(repo).with_suffix("")).replace("/", ".")
               for pkg in ("fjr_common", "fjr_plant", "fjr_control") for p in (repo / pkg).glob("*.py")}
     assert installed == source - ROS_MODULES, (installed ^ (source - ROS_MODULES))
-    # the core with no ROS on the path: no rclpy, no install/ (only the venv's numpy, casadi, ...)
+    # the core in a python that has only what `pip install .` brings: no rclpy, no install/,
+    # no matplotlib or rerun (install_requires, resolved in this venv and linked)
+    bare = _python_with(_requires(target), tmp_path / "bare")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
     env["PYTHONPATH"] = str(target)
     code = ("import sys, fjr_common.params, fjr_common.cdr, fjr_plant.simulator, fjr_control.controller, "
-            "fjr_control.sim; assert 'rclpy' not in sys.modules, 'rclpy imported'; "
-            "assert all(m.__file__.startswith(sys.argv[1]) for m in (fjr_plant.simulator, fjr_control.sim))")
-    p = subprocess.run([sys.executable, "-c", code, str(target)], env=env, capture_output=True, text=True,
+            "fjr_control.sim, fjr_control.figures; assert 'rclpy' not in sys.modules, 'rclpy imported'; "
+            "assert all(m.__file__.startswith(sys.argv[1]) for m in (fjr_plant.simulator, fjr_control.sim)); "
+            "import importlib.util as u; assert not any(u.find_spec(m) for m in ('rclpy', 'matplotlib', 'rerun'))")
+    p = subprocess.run([str(bare), "-c", code, str(target)], env=env, capture_output=True, text=True,
                        cwd=tmp_path)
     assert p.returncode == 0, p.stderr
-    p = subprocess.run([sys.executable, str(target / "bin" / "fjr-sim"), "--help"], env=env, capture_output=True,
+
+    # every console script of the installed metadata (not a hand-kept list) runs there: its help,
+    # or the one line that names the extra to install (exit 2) — never a traceback
+    scripts = _console_scripts(target)
+    assert {"fjr-sim", "fjr-figures"} <= set(scripts), scripts
+    for name in scripts:
+        p = subprocess.run([str(bare), str(target / "bin" / name), "--help"], env=env, capture_output=True,
+                           text=True, cwd=tmp_path)
+        assert (p.returncode == 0 and f"usage: {name}" in p.stdout) or _names_the_extra(p), (name, p)
+
+    # and for real: a short simulation works; --rrd and the figures say which extra, before any work
+    sim = [str(bare), str(target / "bin" / "fjr-sim"), str(repo / "config" / "paper.yaml"), "--mode", "sampled",
+           "--duration", "0.05"]
+    p = subprocess.run([*sim, "--out", str(tmp_path / "run")], env=env, capture_output=True, text=True,
+                       cwd=tmp_path)
+    assert p.returncode == 0 and (tmp_path / "run" / "paper_sampled.npz").is_file(), p.stdout + p.stderr
+    p = subprocess.run([*sim, "--rrd", "--out", str(tmp_path / "rrd")], env=env, capture_output=True,
                        text=True, cwd=tmp_path)
-    assert p.returncode == 0 and "usage: fjr-sim" in p.stdout, p.stdout + p.stderr
+    assert _names_the_extra(p) and "rerun-sdk" in p.stderr and "--rrd" in p.stderr, p
+    assert not (tmp_path / "rrd" / "paper_sampled.npz").exists()      # refused before the run
+    p = subprocess.run([str(bare), str(target / "bin" / "fjr-figures"), str(tmp_path / "run" / "paper_sampled.npz")],
+                       env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert _names_the_extra(p) and "matplotlib" in p.stderr, p
+
+
+def test_pip_install_viz_extra_runs_the_rrd_and_figures(tmp_path):
+    """`pip install '.[viz]'`: the extra brings what fjr-sim --rrd and fjr-figures import."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    target = _pip_install_core(repo, tmp_path)
+    viz = _python_with(_requires(target, extra="viz"), tmp_path / "viz")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
+    env["PYTHONPATH"] = str(target)
+    out = tmp_path / "run"
+    p = subprocess.run([str(viz), str(target / "bin" / "fjr-sim"), str(repo / "config" / "paper.yaml"),
+                        "--mode", "sampled", "--duration", "0.05", "--rrd", "--out", str(out)],
+                       env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert (out / "paper_sampled.rrd").stat().st_size > 0
+    p = subprocess.run([str(viz), str(target / "bin" / "fjr-figures"), str(out / "paper_sampled.npz"),
+                        "-o", str(out / "fig")], env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    from fjr_control.figures import FIGURES
+
+    assert sorted(Path(x).name for x in p.stdout.split()) == sorted(FIGURES)
+    assert all((out / "fig" / f).stat().st_size > 0 for f in FIGURES)
+
+
+def _requires(target: Path, extra: str | None = None) -> list[str]:
+    """Requires-Dist of the installed fjr distribution (with ``extra``'s, markers evaluated for it)."""
+    from importlib import metadata
+
+    from packaging.requirements import Requirement
+
+    (dist,) = [d for d in metadata.distributions(path=[str(target)]) if d.metadata["Name"] == "fjr"]
+    out = []
+    for r in dist.requires or ():
+        req = Requirement(r)
+        if req.marker is None or (extra is not None and req.marker.evaluate({"extra": extra})):
+            req.marker = None
+            out.append(str(req))
+    return out
+
+
+def _console_scripts(target: Path) -> list[str]:
+    from importlib import metadata
+
+    (dist,) = [d for d in metadata.distributions(path=[str(target)]) if d.metadata["Name"] == "fjr"]
+    return sorted(ep.name for ep in dist.entry_points if ep.group == "console_scripts")
+
+
+def _names_the_extra(p) -> bool:
+    """Exit 2 with one line on stderr that says which extra to install, and no traceback."""
+    lines = p.stderr.strip().splitlines()
+    return p.returncode == 2 and len(lines) == 1 and "pip install '.[viz]'" in lines[0] and "Traceback" not in p.stderr
