@@ -76,7 +76,7 @@ class CliNode:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
-    def __enter__(self) -> "CliNode":
+    def __enter__(self) -> CliNode:
         return self
 
     def __exit__(self, *exc) -> None:

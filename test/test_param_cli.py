@@ -14,12 +14,9 @@ event (a state, a message, a process exit); the tools' own ``--timeout`` only bo
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
-
-from lifecycle_msgs.msg import State
 
 from conftest import CONFIG, executable
 from fjr.msg import ControllerState
@@ -53,16 +50,19 @@ def stamp(m):
 
 
 def test_param_and_lifecycle_tools_on_a_running_loop(launch_node, probe, ros_env, tmp_path):
-    from rclpy.parameter import parameter_dict_from_yaml_file
     from rcl_interfaces.msg import ParameterType
+    from rclpy.parameter import parameter_dict_from_yaml_file
 
     st = probe.subscribe(ControllerState, "controller/state", depth=100)
     ctrl = launch_node("controller", "--ros-args", "--params-file", str(TUNED), "-p", "managed:=true",
                        name="controller")
     plant = launch_node("plant", "--ros-args", "--params-file", str(TUNED), "-p", "managed:=true",
                         "-p", "lockstep_timeout_s:=0.1", name="plant")
-    lc = lambda *a: tool(ros_env, "lifecycle", *a, "--timeout", T)       # noqa: E731
-    param = lambda *a: tool(ros_env, "param", *a, "--timeout", T)        # noqa: E731
+    def lc(*a):
+        return tool(ros_env, "lifecycle", *a, "--timeout", T)
+
+    def param(*a):
+        return tool(ros_env, "param", *a, "--timeout", T)
 
     # ---- lifecycle: both found unconfigured (the tool waits for each node), then brought up
     assert ok(lc("get", "/controller")).strip() == "unconfigured [1]"

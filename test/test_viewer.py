@@ -30,7 +30,8 @@ def _sockets():
     """(local address, local port, remote port, state) of every TCP socket on the host, from /proc/net."""
     for table, v6 in (("/proc/net/tcp", False), ("/proc/net/tcp6", True)):
         try:
-            lines = open(table).read().splitlines()[1:]
+            with open(table) as fh:
+                lines = fh.read().splitlines()[1:]
         except FileNotFoundError:
             continue
         for line in lines:
