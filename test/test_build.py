@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-EXECUTABLES = ("plant", "controller", "recorder")
+EXECUTABLES = ("plant", "controller", "recorder", "param", "lifecycle")
 
 # rosidl's parser (imported by rclpy.serialization) uses lark, which imports sre_parse.
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")

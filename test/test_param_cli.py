@@ -98,7 +98,10 @@ def test_param_and_lifecycle_tools_on_a_running_loop(launch_node, probe, ros_env
     refused(param("set", "/controller", "psi", "[-1.0, 22.0]"), "psi", "below the minimum")
     refused(param("set", "/controller", "psi", "[25, 22]"), "psi is a double array", "integer array",
             "[25.0, 22.0]")
-    refused(param("set", "/controller", "kind", "pd_pi"), "kind", "read-only")
+    # several pairs in one call: each is set or refused on its own, exit 1 if any was refused
+    res = param("set", "/controller", "psi", "[25.0, 22.0]", "kind", "pd_pi")
+    assert res.stdout.strip() == "Set parameter psi successful"
+    refused(res, "kind", "read-only")
     refused(param("get", "/controller", "pssi"), "no parameter 'pssi'", "did you mean 'psi'")
     assert ok(param("get", "/controller", "psi")).strip() == "Double values are: [25.0, 22.0]"
     assert ok(param("get", "/controller", "kind", "--hide-type")).strip() == "smooth_sliding_mode"
