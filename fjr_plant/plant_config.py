@@ -18,9 +18,10 @@ from .constraint import LineConstraint, Partition, make_constraint
 from .model import FlexibleJointRobot
 from fjr_common.params import Param, ParameterError, Schema, joint_vector, loop_parameters
 from .description import ROBOT_DESCRIPTION, check_robot_description
+from .contact import COMPLIANT_LAWS, FRICTIONS, MODELS, ContactParams, ContactSimulator
 from .simulator import Simulator
 
-__all__ = ["PLANT_SCHEMA", "Plant", "build_plant", "SAFE_TORQUE_DOC"]
+__all__ = ["PLANT_SCHEMA", "Plant", "build_plant", "contact_params", "SAFE_TORQUE_DOC"]
 
 SAFE_TORQUE_DOC = (
     "Safe torque (applied before the first valid command, after a refused command until a "
@@ -36,6 +37,20 @@ def _check_plant(v: dict) -> None:
     for name in ("initial.contact_force",):
         if len(v[name]) != m:
             raise ParameterError(f"parameter '{name}': needs {m} entries (one per constraint row)")
+    if v["initial.placement"] == "free":
+        if v["contact.model"] == "bilateral":
+            raise ParameterError("parameter 'initial.placement': 'free' (a start off the surface) needs "
+                                 "contact.model 'unilateral' or 'compliant'; the bilateral constraint holds "
+                                 "the end effector on the surface")
+        if len(v["initial.joint_velocities"]) != n:
+            raise ParameterError(f"parameter 'initial.joint_velocities': needs {n} entries (one per joint)")
+    if v["contact.model"] != "bilateral" and m != 1:
+        raise ParameterError(f"parameter 'contact.model': '{v['contact.model']}' handles one surface "
+                             f"(one constraint row), this constraint has {m}")
+    try:
+        contact_params(v)
+    except ValueError as e:
+        raise ParameterError(f"parameter {e}") from None
     if len(v["initial.independent_velocities"]) != n - m:
         raise ParameterError(f"parameter 'initial.independent_velocities': needs {n - m} entries "
                              "(one per independent joint)")
@@ -64,6 +79,38 @@ PLANT_SCHEMA = Schema("plant", [
           unit="N"),
     _vec("initial.rotor_positions", [0.0, 0.0], "q_m(0) for initial.rotor = explicit.", "rad", -100.0, 100.0),
     _vec("initial.rotor_velocities", [0.0, 0.0], "q̇_m(0) for initial.rotor = explicit.", "rad/s", -1e3, 1e3),
+    Param("initial.placement", "string", "surface",
+          "'surface': the end effector on the constraint (initial.joint_positions' dependent entries are "
+          "the Newton guess, q̇ from initial.independent_velocities); 'free': q = initial.joint_positions "
+          "and q̇ = initial.joint_velocities as given, anywhere on the robot's side (σ ≥ 0; needs "
+          "contact.model unilateral or compliant).", choices=("surface", "free")),
+    Param("initial.joint_velocities", "double[]", [0.0, 0.0], "q̇(0) for initial.placement = free.",
+          min=-100.0, max=100.0, unit="rad/s"),
+    Param("contact.model", "string", "bilateral",
+          "'bilateral': the paper's idealisation, the end effector held on the surface with λ of either sign, "
+          "frictionless; 'unilateral': exact complementarity σ ≥ 0, λ ≥ 0, σλ = 0 — flight, impacts "
+          "(Newton restitution), release, located events; 'compliant': a penalty contact (normal "
+          "stiffness and damping). docs/contact.md.", choices=MODELS),
+    Param("contact.restitution", "double", 0.0, "Unilateral: Newton's restitution e, σ̇⁺ = −e σ̇⁻ "
+          "(0: plastic impact, the end effector stays on the surface).", min=0.0, max=1.0),
+    Param("contact.zeno_velocity", "double", 1e-3,
+          "Unilateral: impacts approaching slower than this are plastic (e = 0), so a bounce sequence "
+          "ends after finitely many impacts (the Zeno guard).", min=0.0, max=100.0, unit="m/s"),
+    Param("contact.friction", "string", "none",
+          "Surface friction: 'none'; 'coulomb' (exact stick–slip events, unilateral only); 'tanh' "
+          "(F_t = −μλ tanh(v_t / contact.friction_velocity)).", choices=FRICTIONS),
+    Param("contact.friction_coefficient", "double", 0.3, "Coulomb μ: |F_t| ≤ μλ.", min=0.0, max=100.0),
+    Param("contact.friction_velocity", "double", 1e-3, "tanh friction: the velocity scale v_ε.",
+          min=1e-9, max=100.0, unit="m/s"),
+    Param("contact.stiffness", "double", 1e5, "Compliant: normal stiffness k.", min=1e-3, max=1e12, unit="N/m"),
+    Param("contact.damping", "double", 100.0,
+          "Compliant: normal damping c (Kelvin–Voigt N·s/m; Hunt–Crossley: λ = δ^p (k + c δ̇), c in "
+          "N·s/m^(p+1)).", min=0.0, max=1e12),
+    Param("contact.compliant_law", "string", "kelvin_voigt",
+          "Compliant: 'kelvin_voigt' λ = max(0, kδ + cδ̇) or 'hunt_crossley' λ = max(0, δ^p (k + c δ̇)), "
+          "δ = max(0, −σ) the penetration.", choices=COMPLIANT_LAWS),
+    Param("contact.hunt_crossley_exponent", "double", 1.5, "Compliant, Hunt–Crossley: the exponent p.",
+          min=1.0, max=10.0),
     _vec("disturbance.offset", [0.0, 0.0], "τ_d constant part.", "N·m", -1e4, 1e4),
     _vec("disturbance.amplitude", [0.0, 0.0], "τ_d sinusoid amplitude.", "N·m", 0.0, 1e4),
     _vec("disturbance.frequency_hz", [0.0, 0.0], "τ_d sinusoid frequency.", "Hz", 0.0, 1e3),
@@ -124,6 +171,16 @@ class Plant:
         return K * (x[2 * n:3 * n] - x[:n]) - self.values["brake_damping"] * x[3 * n:]
 
 
+def contact_params(v: dict) -> ContactParams:
+    """The contact model from schema values (ValueError naming the parameter if inconsistent)."""
+    return ContactParams(model=v["contact.model"], restitution=float(v["contact.restitution"]),
+                         zeno_velocity=float(v["contact.zeno_velocity"]), friction=v["contact.friction"],
+                         mu=float(v["contact.friction_coefficient"]),
+                         friction_velocity=float(v["contact.friction_velocity"]),
+                         stiffness=float(v["contact.stiffness"]), damping=float(v["contact.damping"]),
+                         law=v["contact.compliant_law"], exponent=float(v["contact.hunt_crossley_exponent"]))
+
+
 def model_parameters(v: dict, robot: FlexibleJointRobot, *, masses=None, stiffness=None,
                      rotor_inertia=None) -> np.ndarray:
     """Flat p vector (model.ParamLayout) from schema values (overrides for estimates); the
@@ -146,20 +203,33 @@ def build_plant(v: dict, *, compiled: bool | None = None) -> Plant:
     f = np.asarray(v["disturbance.frequency_hz"])
     dist = np.concatenate([v["disturbance.offset"], v["disturbance.amplitude"], 2 * math.pi * f,
                            v["disturbance.phase"]])
-    sim = Simulator(robot, p, dt=1.0 / v["rate_hz"], substeps=v["substeps"], disturbance=dist,
-                    compiled=compiled)
+    contact = contact_params(v)
+    if contact.model == "bilateral":
+        sim = Simulator(robot, p, dt=1.0 / v["rate_hz"], substeps=v["substeps"], disturbance=dist,
+                        compiled=compiled)
+    else:
+        sim = ContactSimulator(robot, p, dt=1.0 / v["rate_hz"], substeps=v["substeps"], disturbance=dist,
+                               compiled=compiled, contact=contact)
     q0 = np.asarray(v["initial.joint_positions"], float)
-    try:
-        q0 = sim.solve_dependent(q0, part.dependent)
-    except ValueError as e:
-        raise ParameterError(f"parameter 'initial.joint_positions': {e}") from None
+    free = v["initial.placement"] == "free"
+    if not free:
+        try:
+            q0 = sim.solve_dependent(q0, part.dependent)
+        except ValueError as e:
+            raise ParameterError(f"parameter 'initial.joint_positions': {e}") from None
     if v["initial.rotor"] == "static":
         qm0 = sim.static_rotor_angles(q0, v["initial.contact_force"])
         qmd0 = np.zeros(n)
     else:
         qm0 = np.asarray(v["initial.rotor_positions"], float)
         qmd0 = np.asarray(v["initial.rotor_velocities"], float)
-    sim.reset(q0, v["initial.independent_velocities"], qm0, qmd0, part.dependent)
+    if free:
+        try:
+            sim.reset_free(q0, v["initial.joint_velocities"], qm0, qmd0)
+        except ValueError as e:
+            raise ParameterError(f"parameter 'initial.joint_positions': {e}") from None
+    else:
+        sim.reset(q0, v["initial.independent_velocities"], qm0, qmd0, part.dependent)
     return Plant(v, robot, part, sim)
 
 

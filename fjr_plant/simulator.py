@@ -134,6 +134,10 @@ class Outputs:
     x_ee: np.ndarray         # end-effector position, base frame (m)
     force: np.ndarray        # force of the surface on the end effector, base frame (N)
     energy: float            # total energy (J)
+    # The contact model's extras (fjr_plant/contact.py); the bilateral defaults below:
+    tangential_force: np.ndarray | None = None  # F_t along the surface tangent t̂ (N); None: frictionless
+    in_contact: bool = True  # the surface touches the end effector (bilateral: always)
+    mode: str = "bilateral"  # contact mode: bilateral | free | slide | stick | compliant
 
 
 class Simulator:
