@@ -226,9 +226,9 @@ def _stick_projection(robot: FlexibleJointRobot, T: dict, steps: int = 2):
 def build_contact_functions(robot: FlexibleJointRobot) -> dict[str, cs.Function]:
     """The generated functions of the contact simulator.
 
-    ``step_<mode>(x, t, τ, dist, p, cp, h) → x⁺``: one classical RK4 step of size h in a mode
-    (slide: then the bilateral simulator's projection onto σ = 0, A q̇ = 0; stick: onto
-    x_ee = x_s, J q̇ = 0; free and compliant: none). ``probe(x, p, cp)``: every event function
+    ``step_<mode>(x, t, τ, dist, p, cp, h) → (x⁺, g(x⁺))``: one classical RK4 step of size h in
+    a mode (slide: then the bilateral simulator's projection onto σ = 0, A q̇ = 0; stick: onto
+    x_ee = x_s, J q̇ = 0; free and compliant: none) and the mode's event functions at x⁺. ``probe(x, p, cp)``: every event function
     and output at a state. ``impact(x, p, e)``: Newton's impact law on the link side.
     """
     n = robot.n
@@ -251,6 +251,9 @@ def build_contact_functions(robot: FlexibleJointRobot) -> dict[str, cs.Function]
     proj_stick = _stick_projection(robot, T)
     X = cs.SX.sym("x", 4 * n)
     H = cs.SX.sym("h")
+    zt, zn, zd = cs.SX.zeros(1), cs.SX.zeros(n), cs.SX.zeros(4 * n)
+    fvt = cs.Function("vt", [xsym, p], [T["vt"]])
+    fsig = cs.Function("sig", [xsym, p], [T["sigma"]])
     for mode, rhs in dyn.items():
         def fx(xx, tt):
             return rhs(xx, tt, tau, dist, p, cp)[0]
@@ -263,10 +266,20 @@ def build_contact_functions(robot: FlexibleJointRobot) -> dict[str, cs.Function]
             xn = proj_slide(xn, p)
         elif mode == "stick":
             xn = proj_stick(xn, p, cp)
-        out[f"step_{mode}"] = cs.Function(f"fjr_cstep_{mode}", [X, t, tau, dist, p, cp, H], [cs.densify(xn)],
-                                          ["x", "t", "tau", "dist", "p", "cp", "h"], ["x_next"])
+        # the mode's event functions at x⁺ (g ≥ 0 keeps the mode valid; ContactSimulator.GUARDS)
+        lam_n, ft_n = rhs(xn, zt, zn, zd, p, cp)[1:]
+        if mode == "free":
+            guards = cs.vertcat(fsig(xn, p), 1.0)
+        elif mode == "slide":
+            guards = cs.vertcat(lam_n, cp[_S] * fvt(xn, p))
+        elif mode == "stick":
+            guards = cs.vertcat(lam_n, cp[_MU] * lam_n - cs.fabs(ft_n))
+        else:
+            guards = cs.vertcat(1.0, 1.0)
+        out[f"step_{mode}"] = cs.Function(f"fjr_cstep_{mode}", [X, t, tau, dist, p, cp, H],
+                                          [cs.densify(xn), cs.densify(guards)],
+                                          ["x", "t", "tau", "dist", "p", "cp", "h"], ["x_next", "guards"])
     # probe: σ, σ̇ = A q̇, v_t, (λ, F_t) of slide / stick / compliant, x_ee, g, t̂, W = A M⁻¹ Aᵀ, energy
-    zt, zd = cs.SX.zeros(1), cs.SX.zeros(4 * n)
     lam_sl, ft_sl = dyn["slide"](xsym, zt, cs.SX.zeros(n), zd, p, cp)[1:]
     lam_st, ft_st = dyn["stick"](xsym, zt, cs.SX.zeros(n), zd, p, cp)[1:]
     lam_co, ft_co = dyn["compliant"](xsym, zt, cs.SX.zeros(n), zd, p, cp)[1:]
@@ -324,6 +337,7 @@ class ContactSimulator(Simulator):
         self._step_fn = {m: compile_function(fns[f"step_{m}"], compiled=compiled)
                          for m in (("compliant",) if contact.model == "compliant" else ("free", "slide", "stick"))}
         self._probe = compile_function(fns["probe"], compiled=compiled)
+        self._probe_names = tuple(fns["probe"].name_out())
         self._impact = compile_function(fns["impact"], compiled=compiled)
         self.cp = np.zeros(_NCP)
         self.cp[_MU] = contact.mu if contact.friction != "none" else 0.0
@@ -398,63 +412,63 @@ class ContactSimulator(Simulator):
             x = self._substep(x, t0 + i * h, h)
         self.x[:] = x
 
-    def _rk(self, mode: str, x, t: float, h: float) -> np.ndarray:
+    def _rk(self, mode: str, x, t: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 step of size h in ``mode`` from (x, t): (x⁺, the mode's guards at x⁺)."""
         f = self._step_fn[mode]
         f.inputs[0][:] = x
         f.inputs[1][0] = t
         f.inputs[5][:] = self.cp
         f.inputs[6][0] = h
-        return f.eval()[0].copy()
+        x1, g1 = f.eval()
+        return x1.copy(), g1.copy()
 
     def _probe_at(self, x) -> dict:
         f = self._probe
         f.inputs[0][:] = x
         f.inputs[2][:] = self.cp
-        return dict(zip(f.function.name_out(), (o.copy() for o in f.eval())))
+        return dict(zip(self._probe_names, (o.copy() for o in f.eval())))
 
-    def _guards(self, mode: str, x) -> list[tuple[str, float]]:
-        """The event functions g ≥ 0 that keep ``mode`` valid, each named by the switch it causes."""
-        if mode == "compliant":
-            return []
-        pr = self._probe_at(x)
-        if mode == "free":
-            return [("impact", float(pr["sigma"][0]))]
-        if mode == "slide":
-            g = [("release", float(pr["lam_slide"][0]))]
-            if self.contact.friction == "coulomb" and self.cp[_MU] > 0:
-                g.append(("stop", float(self.cp[_S] * pr["v_t"][0])))
-            return g
-        lam, ft = float(pr["lam_stick"][0]), float(pr["ft_stick"][0])
-        return [("release", lam), ("slip", self.cp[_MU] * lam - abs(ft))]
+    #: The event functions of each mode, by the switch they cause when they cross zero from
+    #: above (the rows of the ``guards`` output of the generated step functions).
+    GUARDS = {"free": ("impact",), "slide": ("release", "stop"), "stick": ("release", "slip"), "compliant": ()}
+
+    def _guard_names(self, mode: str) -> tuple[str, ...]:
+        if mode == "slide" and not (self.contact.friction == "coulomb" and self.cp[_MU] > 0):
+            return ("release",)
+        return self.GUARDS[mode]
 
     def _substep(self, x, t: float, h: float) -> np.ndarray:
-        """One sub-step of the fixed grid, split at every located event."""
+        """One sub-step of the fixed grid, split at every located event.
+
+        An event: a guard g ≥ 0 of the mode is negative after the step. Its time θ is the root
+        of θ ↦ g(RK4 step of length θ from the sub-step start) by Brent's method (to a few
+        ulps of θ), then the switch, then the rest of the sub-step in the new mode. A guard
+        already < 0 at the start (a tangency within round-off) switches at θ = 0.
+        """
         remaining = h
         for _ in range(self.MAX_SWITCHES_PER_SUBSTEP):
             mode = self.mode
-            x1 = self._rk(mode, x, t, remaining)
-            if mode == "compliant":
-                return x1
-            c = self._g_cache
-            g0 = c[2] if c is not None and c[0] == mode and np.array_equal(c[1], x) else self._guards(mode, x)
-            g1 = self._guards(mode, x1)
-            hits = [(i, name) for i, ((name, a), (_, b)) in enumerate(zip(g0, g1)) if b < 0]
+            x1, g1 = self._rk(mode, x, t, remaining)
+            names = self._guard_names(mode)
+            hits = [i for i in range(len(names)) if g1[i] < 0]
             if not hits:
                 self._g_cache = (mode, x1, g1)
                 return x1
+            c = self._g_cache
+            g0 = c[2] if c is not None and c[0] == mode and np.array_equal(c[1], x) else self._rk(mode, x, t, 0.0)[1]
             self._g_cache = None
-            best_theta, best_name = remaining, None
-            for i, name in hits:
-                if g0[i][1] < 0 or (g0[i][1] == 0 and name in ("release", "slip")):
+            best_theta, best = remaining, None
+            for i in hits:
+                if g0[i] < 0 or (g0[i] == 0 and names[i] in ("release", "slip")):
                     theta = 0.0        # the guard already fails at the start (a tangency to round-off)
                 else:
-                    theta = brentq(lambda th: self._guards(mode, self._rk(mode, x, t, th))[i][1], 0.0, remaining,
+                    theta = brentq(lambda th: self._rk(mode, x, t, th)[1][i], 0.0, remaining,
                                    xtol=1e-15 * max(remaining, 1e-300), rtol=4 * np.finfo(float).eps, maxiter=200)
-                if theta < best_theta or best_name is None:
-                    best_theta, best_name = theta, name
-            xe = self._rk(mode, x, t, best_theta) if best_theta > 0 else x.copy()
+                if best is None or theta < best_theta:
+                    best_theta, best = theta, names[i]
+            xe = self._rk(mode, x, t, best_theta)[0] if best_theta > 0 else x.copy()
             te = t + best_theta
-            x = self._switch(best_name, mode, xe, te, grazing=best_theta == 0.0)
+            x = self._switch(best, mode, xe, te, grazing=best_theta == 0.0)
             t = te
             remaining -= best_theta
             if remaining <= 0.0:
