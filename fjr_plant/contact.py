@@ -569,25 +569,26 @@ class ContactSimulator(Simulator):
             return bool(self._probe_at(self.x)["sigma"][0] < 0)
         return self.mode != "free"
 
+    def _forces(self, pr: dict) -> tuple[float, float]:
+        if self.mode == "free":
+            return 0.0, 0.0
+        return float(pr[f"lam_{self.mode}"][0]), float(pr[f"ft_{self.mode}"][0])
+
     def contact_forces(self, x=None) -> tuple[float, float]:
         """(λ, F_t) in the current mode at x (default: the state): the normal multiplier (> 0:
         pressing; 0 in flight) and the tangential friction force along t̂ = (−g_y, g_x)/|g|."""
-        pr = self._probe_at(self.x if x is None else x)
-        mode = self.mode
-        if mode == "free":
-            return 0.0, 0.0
-        key = {"slide": "slide", "stick": "stick", "compliant": "compliant"}[mode]
-        return float(pr[f"lam_{key}"][0]), float(pr[f"ft_{key}"][0])
+        return self._forces(self._probe_at(self.x if x is None else x))
 
     def outputs(self) -> Outputs:
         """As :meth:`Simulator.outputs`, with the contact model's λ (0 in flight), the full contact
         force ``force = gᵀλ + t̂ F_t`` (normal and tangential, base frame), ``tangential_force``
-        F_t and ``in_contact``."""
+        F_t, ``in_contact`` and ``mode``."""
         pr = self._probe_at(self.x)
-        lam, ft = self.contact_forces()
+        lam, ft = self._forces(pr)
         force = pr["g"] * lam + pr["tangent"] * ft
+        contact = bool(pr["sigma"][0] < 0) if self.mode == "compliant" else self.mode != "free"
         n, x = self.n, self.x
         return Outputs(self.t, x[:n].copy(), x[n:2 * n].copy(), x[2 * n:3 * n].copy(), x[3 * n:].copy(),
-                       np.array([lam]), pr["sigma"].copy(), pr["sigma_dot"].copy(), pr["x_ee"].copy(), force,
-                       float(pr["energy"][0]), tangential_force=np.array([ft]), in_contact=self.in_contact,
+                       np.array([lam]), pr["sigma"], pr["sigma_dot"], pr["x_ee"], force,
+                       float(pr["energy"][0]), tangential_force=np.array([ft]), in_contact=contact,
                        mode=self.mode)
