@@ -207,7 +207,12 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
     """Continuous closed loop: the law evaluated inside the integrator at every RK4 stage
     (fixed step, ``substeps`` per period — ``--continuous-substeps`` — projection after each),
     the force filter integrated with the plant. Saturation applies; the rate limit does not
-    (it is a sampled-loop device)."""
+    (it is a sampled-loop device). The plant is the bilateral DAE (``build_ode``): a unilateral
+    or compliant ``contact.model`` is refused (its events are handled by the plant's own
+    stepping, which the sampled mode uses)."""
+    if pv["contact.model"] != "bilateral":
+        raise ParameterError(f"plant: parameter 'contact.model': the continuous mode integrates the bilateral "
+                             f"constraint only, got '{pv['contact.model']}'; use --mode sampled")
     plant, ctrl = _prepare(pv, cv, compiled)
     sim, law = plant.sim, ctrl.law
     n, m = plant.n, plant.robot.m

@@ -285,12 +285,14 @@ def build_contact_functions(robot: FlexibleJointRobot) -> dict[str, cs.Function]
     lam_co, ft_co = dyn["compliant"](xsym, zt, cs.SX.zeros(n), zd, p, cp)[1:]
     A, M = T["A"], T["M"]
     W = A @ cs.solve(M, A.T)
+    s_sl = cs.if_else(cp[_EPS] > 0, cs.tanh(T["vt"] / cp[_EPS]), cp[_S])
+    W_slide = A @ cs.solve(M, A.T - cp[_MU] * s_sl * T["At"].T)     # > 0: the slide's λ is unique (no Painlevé)
     energy = robot.energy(q, qd, qm, qmd, p)
     kin = 0.5 * qd.T @ M @ qd
     outs = [T["sigma"], A @ qd, T["vt"], lam_sl, ft_sl, lam_st, ft_st, lam_co, ft_co, T["x_ee"], T["g"].T,
-            T["t"], W, energy, kin]
+            T["t"], W, W_slide, energy, kin]
     names = ["sigma", "sigma_dot", "v_t", "lam_slide", "ft_slide", "lam_stick", "ft_stick", "lam_compliant",
-             "ft_compliant", "x_ee", "g", "tangent", "W", "energy", "kinetic"]
+             "ft_compliant", "x_ee", "g", "tangent", "W", "W_slide", "energy", "kinetic"]
     out["probe"] = cs.Function("fjr_contact_probe", [xsym, p, cp], [cs.densify(cs.reshape(o, -1, 1)) for o in outs],
                                ["x", "p", "cp"], names)
     # impact: q onto σ = 0 (Gauss–Newton, a round-off correction at a located event), then
@@ -555,6 +557,11 @@ class ContactSimulator(Simulator):
                 self.cp[_S] = math.copysign(1.0, vt)
             if mode == "slide":
                 pr = self._probe_at(x)
+        if mode == "slide" and pr["W_slide"][0] <= 0:
+            raise RuntimeError(f"contact: Painlevé paradox at t = {t:.9g} s: sliding with μ = {self.cp[_MU]:g} "
+                               f"makes A M⁻¹(Aᵀ − μ s A_tᵀ) = {pr['W_slide'][0]:.3g} ≤ 0, so the normal force "
+                               "is not unique (Coulomb friction too large for this configuration); lower "
+                               "contact.friction_coefficient")
         if mode == "slide" and pr["lam_slide"][0] < 0:
             mode = "free"
         self.mode = mode

@@ -51,7 +51,7 @@ def _check_plant(v: dict) -> None:
         contact_params(v)
     except ValueError as e:
         raise ParameterError(f"parameter {e}") from None
-    if len(v["initial.independent_velocities"]) != n - m:
+    if v["initial.placement"] == "surface" and len(v["initial.independent_velocities"]) != n - m:
         raise ParameterError(f"parameter 'initial.independent_velocities': needs {n - m} entries "
                              "(one per independent joint)")
 

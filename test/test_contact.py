@@ -17,6 +17,8 @@ Run with ``pytest -s`` to see the measured errors.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -472,3 +474,92 @@ def test_contact_simulator_refuses_bilateral():
     pl = build_plant(PLANT_SCHEMA.validate(ARM))
     with pytest.raises(ValueError, match="bilateral"):
         ContactSimulator(pl.robot, pl.sim.p, dt=1e-3, contact=ContactParams("bilateral"))
+
+
+# --------------------------------------------------------------------------- API and generality
+
+
+def test_advance_over_a_period_equals_step():
+    """advance(τ, dt, completes_period=True) is step(τ): the same grid, the same events, the same bits;
+    half periods end on t0 + k·dt."""
+    a = build_plant(off_wall(0.05, **{"contact.restitution": 0.3}))
+    b = build_plant(off_wall(0.05, **{"contact.restitution": 0.3}))
+    tau = push_torque(a, 5.0)
+    for _ in range(400):
+        a.sim.step(tau)
+        b.sim.advance(tau, b.sim.dt, completes_period=True)
+    assert np.array_equal(a.sim.x, b.sim.x) and a.sim.t == b.sim.t and a.sim.steps == b.sim.steps == 400
+    assert [ev.t for ev in a.sim.events] == [ev.t for ev in b.sim.events] and len(a.sim.events) >= 1
+    b.sim.advance(tau, 0.4 * b.sim.dt)
+    assert b.sim.t == pytest.approx(0.4004, abs=1e-15)
+    b.sim.advance(tau, 0.6 * b.sim.dt, completes_period=True)
+    assert b.sim.t == 401 * b.sim.dt and b.sim.steps == 401
+
+
+def test_impact_law_three_links_on_a_circle():
+    """Generality: three links, the end effector reaching a circle from outside; the impact obeys
+    A q̇⁺ = −e A q̇⁻ and ΔT = −(1 − e²)/2 (A q̇⁻)²/(A M⁻¹ Aᵀ), with M and A by finite differences
+    of the kinetic energy and of σ (the tip positions in closed form)."""
+    e = 0.4
+    a = np.array([0.8, 0.7, 0.6])
+    m = np.array([1.0, 0.8, 0.5])
+    v = PLANT_SCHEMA.validate({
+        "joint_names": ["j1", "j2", "j3"], "rotor_joint_names": ["r1", "r2", "r3"],
+        "link_lengths": a.tolist(), "link_masses": m.tolist(), "joint_stiffness": [30.0, 20.0, 15.0],
+        "rotor_inertia": [0.4, 0.3, 0.2], "constraint.kind": "circle", "constraint.center": [1.6, 0.3],
+        "constraint.radius": 0.4, "constraint.side": "outside", "constraint.dependent_joints": [2],
+        "initial.placement": "free", "initial.joint_positions": [0.2, 0.3, -0.4],
+        "initial.joint_velocities": [0.0, 0.0, 0.0], "initial.contact_force": [0.0],
+        "initial.rotor_positions": [0.0] * 3, "initial.rotor_velocities": [0.0] * 3,
+        "contact.model": "unilateral", "contact.restitution": e, "gravity": 0.0,
+        "disturbance.offset": [0.0] * 3, "disturbance.amplitude": [0.0] * 3,
+        "disturbance.frequency_hz": [0.0] * 3, "disturbance.phase": [0.0] * 3})
+
+    def tip(q):
+        th = np.cumsum(q)
+        return np.array([a @ np.cos(th), a @ np.sin(th)])
+
+    def tips(q):
+        th = np.cumsum(q)
+        return np.cumsum(a * np.cos(th)), np.cumsum(a * np.sin(th))
+
+    def sigma(q):
+        d = tip(q) - [1.6, 0.3]
+        return -(0.4 ** 2 - d @ d) / (2 * 0.4)
+
+    def jac(fun, q, hh=1e-6):
+        return np.array([(fun(q + hh * ei) - fun(q - hh * ei)) / (2 * hh) for ei in np.eye(3)]).T
+
+    pl = build_plant(v)
+    assert pl.sim.outputs().sigma[0] > 0.05
+    q0 = pl.sim.x[:3].copy()
+    push = (np.array([1.6, 0.3]) - tip(q0)) / np.linalg.norm(np.array([1.6, 0.3]) - tip(q0))
+    tau = np.array([jac(lambda qq: tips(qq)[0], q0)[2], jac(lambda qq: tips(qq)[1], q0)[2]]).T @ (3.0 * push)
+    run(pl, tau, 1.0)
+    ev = next(ev for ev in pl.sim.events if ev.kind == "impact")
+    xm, xp = ev.state_before, ev.state_after
+    q = xp[:3]
+    Jx = [jac(lambda qq: tips(qq)[0], q), jac(lambda qq: tips(qq)[1], q)]
+    M = sum(m[i] * (np.outer(Jx[0][i], Jx[0][i]) + np.outer(Jx[1][i], Jx[1][i])) for i in range(3))
+    A = jac(sigma, q)
+    vm = A @ xm[3:6]
+    W = A @ np.linalg.solve(M, A)
+    dT = 0.5 * xp[3:6] @ M @ xp[3:6] - 0.5 * xm[3:6] @ M @ xm[3:6]
+    print(f"\n[3 links, circle] impact at {ev.t:.6f} s, σ̇⁻ {vm:.4f} m/s, ΔT {dT:.6e} J")
+    assert abs(sigma(xm[:3])) <= 1e-12 and vm < -0.05
+    assert A @ xp[3:6] == pytest.approx(-e * vm, rel=1e-7)
+    assert dT == pytest.approx(-(1 - e ** 2) / 2 * vm ** 2 / W, rel=1e-7)
+    assert np.array_equal(xp[6:], xm[6:])
+
+
+def test_closed_loop_on_a_unilateral_plant(tmp_path, capsys):
+    """fjr-sim's sampled loop runs on the unilateral plant (the tuned law keeps pressing: the
+    contact holds, λ > 0); the continuous mode, which integrates the bilateral DAE, refuses it."""
+    from fjr_control.sim import load_config, main, run_sampled
+    cfg = Path(__file__).resolve().parents[1] / "config" / "tuned.yaml"
+    pv, cv = load_config(cfg, {"plant": {"contact.model": "unilateral"}})
+    rd, s = run_sampled(pv, cv, 1.0)
+    assert np.min(rd["lam"]) > 0.5 and s["max_constraint_residual"] <= 1e-12
+    rc = main([str(cfg), "--mode", "continuous", "--duration", "0.01", "--out", str(tmp_path),
+               "--set", "plant.contact.model=unilateral"])
+    assert rc == 2 and "contact.model" in capsys.readouterr().err
