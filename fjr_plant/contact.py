@@ -312,6 +312,24 @@ def build_contact_functions(robot: FlexibleJointRobot) -> dict[str, cs.Function]
     return out
 
 
+def _period_function(step: cs.Function, robot: FlexibleJointRobot, substeps: int) -> cs.Function:
+    """``substeps`` calls of a mode's step function chained (CasADi ``mapaccum``: a C loop):
+    (x0, t_i, τ, dist, p, cp, h) → (the states after each sub-step, their guards), 4n×S and 2×S.
+    The sub-step start times t_i are an input, as the sub-step by sub-step path computes them."""
+    n = robot.n
+    acc = step.mapaccum(f"{step.name()}_acc", substeps, 1)
+    X0 = cs.MX.sym("x", 4 * n)
+    TS = cs.MX.sym("ts", substeps)
+    TAU = cs.MX.sym("tau", n)
+    DIST = cs.MX.sym("dist", 4 * n)
+    P = cs.MX.sym("p", robot.layout.size)
+    CP = cs.MX.sym("cp", _NCP)
+    H = cs.MX.sym("h")
+    xs, gs = acc(X0, TS.T, cs.repmat(TAU, 1, substeps), cs.repmat(DIST, 1, substeps), cs.repmat(P, 1, substeps),
+                 cs.repmat(CP, 1, substeps), cs.repmat(H, 1, substeps))
+    return cs.Function(f"{step.name()}_period", [X0, TS, TAU, DIST, P, CP, H], [cs.vec(xs), cs.vec(gs)])
+
+
 class ContactSimulator(Simulator):
     """:class:`Simulator` with a unilateral or compliant contact (same API: ``step``,
     ``advance``, ``outputs``, ``reset``), plus :meth:`reset_free` (a start off the surface),
@@ -338,6 +356,10 @@ class ContactSimulator(Simulator):
         fns = build_contact_functions(robot)
         self._step_fn = {m: compile_function(fns[f"step_{m}"], compiled=compiled)
                          for m in (("compliant",) if contact.model == "compliant" else ("free", "slide", "stick"))}
+        self._period_fn = {m: compile_function(_period_function(fns[f"step_{m}"], robot, substeps), compiled=compiled)
+                           for m in self._step_fn}
+        #: One generated call per period while no event occurs (False: sub-step by sub-step).
+        self.fast_period = True
         self._probe = compile_function(fns["probe"], compiled=compiled)
         self._probe_names = tuple(fns["probe"].name_out())
         self._impact = compile_function(fns["impact"], compiled=compiled)
@@ -349,7 +371,7 @@ class ContactSimulator(Simulator):
         self.cp[_K], self.cp[_C], self.cp[_P] = contact.stiffness, contact.damping, contact.exponent
         self.cp[_HC] = 1.0 if contact.law == "hunt_crossley" else 0.0
         self.cp[_S] = 1.0
-        for f in self._step_fn.values():
+        for f in (*self._step_fn.values(), *self._period_fn.values()):
             f.inputs[3][:] = self.dist
             f.inputs[4][:] = self.p
         self._probe.inputs[1][:] = self.p
@@ -404,13 +426,40 @@ class ContactSimulator(Simulator):
         return self.x
 
     def _integrate(self, tau, span: float) -> None:
-        h = span / self.substeps
+        """``substeps`` sub-steps of span/substeps. Fast path: the whole span in the current mode
+        as one generated call (every sub-step's state and guards); if no guard fails it is
+        the result, else stepping resumes sub-step by sub-step from the last good one (the same
+        operations either way: the same bits as :meth:`_substep` throughout)."""
+        S = self.substeps
+        h = span / S
         tau = np.asarray(tau, float)
         for f in self._step_fn.values():
             f.inputs[2][:] = tau
         x = self.x
         t0 = self.t
-        for i in range(self.substeps):
+        start = 0
+        if self.fast_period:
+            mode = self.mode
+            names = self._guard_names(mode)
+            f = self._period_fn[mode]
+            f.inputs[0][:] = x
+            ts = f.inputs[1]
+            for i in range(S):
+                ts[i] = t0 + i * h
+            f.inputs[2][:] = tau
+            f.inputs[5][:] = self.cp
+            f.inputs[6][0] = h
+            xs, gs = f.eval()                      # flat: sub-step j's state / guards at [j·4n:], [2j:]
+            rows = gs[0::2] if len(names) == 1 else gs
+            if not names or rows.min() >= 0:
+                start = S
+            else:
+                start = next(j for j in range(S) if min(gs[2 * j:2 * j + len(names)]) < 0)
+            if start > 0:
+                m4 = 4 * self.n
+                x = xs[(start - 1) * m4:start * m4].copy()
+                self._g_cache = (mode, x, gs[2 * (start - 1):2 * start].copy())
+        for i in range(start, S):
             x = self._substep(x, t0 + i * h, h)
         self.x[:] = x
 

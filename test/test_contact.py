@@ -480,8 +480,8 @@ def test_contact_simulator_refuses_bilateral():
 
 
 def test_advance_over_a_period_equals_step():
-    """advance(τ, dt, completes_period=True) is step(τ): the same grid, the same events, the same bits;
-    half periods end on t0 + k·dt."""
+    """advance(τ, dt, completes_period=True) is step(τ): the same grid, the same events, the same bits,
+    also with the one-call period off; half periods end on t0 + k·dt."""
     a = build_plant(off_wall(0.05, **{"contact.restitution": 0.3}))
     b = build_plant(off_wall(0.05, **{"contact.restitution": 0.3}))
     tau = push_torque(a, 5.0)
@@ -490,6 +490,11 @@ def test_advance_over_a_period_equals_step():
         b.sim.advance(tau, b.sim.dt, completes_period=True)
     assert np.array_equal(a.sim.x, b.sim.x) and a.sim.t == b.sim.t and a.sim.steps == b.sim.steps == 400
     assert [ev.t for ev in a.sim.events] == [ev.t for ev in b.sim.events] and len(a.sim.events) >= 1
+    c = build_plant(off_wall(0.05, **{"contact.restitution": 0.3}))
+    c.sim.fast_period = False                  # sub-step by sub-step throughout
+    for _ in range(400):
+        c.sim.step(tau)
+    assert np.array_equal(a.sim.x, c.sim.x) and [ev.t for ev in a.sim.events] == [ev.t for ev in c.sim.events]
     b.sim.advance(tau, 0.4 * b.sim.dt)
     assert b.sim.t == pytest.approx(0.4004, abs=1e-15)
     b.sim.advance(tau, 0.6 * b.sim.dt, completes_period=True)
