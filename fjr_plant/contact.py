@@ -362,6 +362,7 @@ class ContactSimulator(Simulator):
         self.fast_period = True
         self._probe = compile_function(fns["probe"], compiled=compiled)
         self._probe_names = tuple(fns["probe"].name_out())
+        self._meas_buf = [np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(2), np.zeros(2), np.zeros(1)]
         self._impact = compile_function(fns["impact"], compiled=compiled)
         self.cp = np.zeros(_NCP)
         self.cp[_MU] = contact.mu if contact.friction != "none" else 0.0
@@ -634,6 +635,25 @@ class ContactSimulator(Simulator):
         """(λ, F_t) in the current mode at x (default: the state): the normal multiplier (> 0:
         pressing; 0 in flight) and the tangential friction force along t̂ = (−g_y, g_x)/|g|."""
         return self._forces(self._probe_at(self.x if x is None else x))
+
+    def measure(self) -> list[np.ndarray]:
+        """λ, σ, A q̇, x_ee, force (normal + friction), energy of the contact model at the state,
+        in reused buffers, in the order of :meth:`Simulator.measure` (a plant node's per-period
+        call, for every model)."""
+        f = self._probe
+        f.inputs[0][:] = self.x
+        f.inputs[2][:] = self.cp
+        out = dict(zip(self._probe_names, f.eval()))
+        lam, ft = self._forces(out)
+        b = self._meas_buf
+        b[0][0] = lam
+        b[1][:] = out["sigma"]
+        b[2][:] = out["sigma_dot"]
+        b[3][:] = out["x_ee"]
+        np.multiply(out["g"], lam, out=b[4])
+        b[4] += out["tangent"] * ft
+        b[5][0] = out["energy"][0]
+        return b
 
     def outputs(self) -> Outputs:
         """As :meth:`Simulator.outputs`, with the contact model's λ (0 in flight), the full contact

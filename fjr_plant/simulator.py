@@ -263,6 +263,16 @@ class Simulator:
             self.t += h
         return self.x
 
+    #: The contact flag of constraint_state: the bilateral constraint always holds.
+    in_contact = True
+
+    def measure(self) -> list[np.ndarray]:
+        """λ, σ, A q̇, x_ee, force, energy at the state, in reused buffers (no copies; the
+        order of :func:`build_outputs`): what a plant node publishes each period."""
+        f = self._outputs
+        f.inputs[0][:] = self.x
+        return f.eval()
+
     def outputs(self) -> Outputs:
         f = self._outputs
         f.inputs[0][:] = self.x

@@ -568,3 +568,24 @@ def test_closed_loop_on_a_unilateral_plant(tmp_path, capsys):
     rc = main([str(cfg), "--mode", "continuous", "--duration", "0.01", "--out", str(tmp_path),
                "--set", "plant.contact.model=unilateral"])
     assert rc == 2 and "contact.model" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("model", ["bilateral", "unilateral", "compliant"])
+def test_measure_is_outputs(model):
+    """measure() (a plant node's per-period call: λ, σ, A q̇, x_ee, force, energy) gives the values
+    of outputs(), for every model, in flight and in contact."""
+    over = {"contact.model": model} if model == "bilateral" else {"contact.model": model,
+                                                                   "contact.friction": "tanh"}
+    v = PLANT_SCHEMA.validate({**ARM, **over}) if model == "bilateral" else off_wall(0.01, **over)
+    pl = build_plant(v)
+    tau = push_torque(pl, 5.0, 2.0)
+    seen = set()
+    for _ in range(300):
+        pl.sim.step(tau)
+        o = pl.sim.outputs()
+        lam, sig, sigd, x_ee, force, energy = pl.sim.measure()
+        for a, b in ((lam, o.lam), (sig, o.sigma), (sigd, o.sigma_dot), (x_ee, o.x_ee), (force, o.force)):
+            assert np.array_equal(a, b)
+        assert energy[0] == o.energy and pl.sim.in_contact == o.in_contact
+        seen.add(o.in_contact)
+    assert seen == ({True} if model == "bilateral" else {True, False})
