@@ -557,9 +557,13 @@ class ContactSimulator(Simulator):
         """Newton's impact law on the link side (rotor velocities and all positions continuous):
         q̇⁺ = q̇⁻ + M⁻¹Aᵀ Λ, Λ = −(1 + e) A q̇⁻ / (A M⁻¹ Aᵀ), so A q̇⁺ = −e A q̇⁻.
 
-        Kinetic energy (Kelvin's theorem for a frictionless impulse; e.g. Brogliato, *Nonsmooth
-        Mechanics*, 3rd ed., Springer 2016, §4.2): with v = A q̇⁻ and W = A M⁻¹ Aᵀ,
-        T⁺ − T⁻ = q̇⁻ᵀAᵀΛ + ½ Λ² W = −(1 − e²)/2 · v² / W  (0 for e = 1, −½ v²/W plastic).
+        Link-side kinetic energy, T = ½ q̇ᵀ M q̇ (M is continuous: q is): with v = A q̇⁻ and
+        W = A M⁻¹ Aᵀ, T⁺ − T⁻ = Λ q̇⁻ᵀAᵀ + ½ Λ² A M⁻¹ Aᵀ = Λ v + ½ Λ² W, and with Λ above
+        = −(1 + e) v²/W + ½ (1 + e)² v²/W = −(1 − e²)/2 · v² / W: no loss for e = 1, the kinetic
+        energy of the normal relative velocity, −½ v²/W, for e = 0 — the standard result for a
+        frictionless impulse (Kelvin's theorem; B. Brogliato, *Nonsmooth Mechanics*, Springer,
+        3rd ed. 2016; F. Pfeiffer, C. Glocker, *Multibody Dynamics with Unilateral Contacts*,
+        Wiley 1996).
 
         Zeno guard: |v| < ``zeno_velocity`` → e = 0 (plastic), so a bounce sequence (flight
         times ∝ v, v shrinking by e each impact) ends after finitely many impacts in contact.
