@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import casadi as cs
 import numpy as np
-from scipy.optimize import brentq
 
 from .codegen import compile_function
 from .model import FlexibleJointRobot
@@ -506,6 +505,7 @@ class ContactSimulator(Simulator):
             if not hits:
                 self._g_cache = (mode, x1, g1)
                 return x1
+            from scipy.optimize import brentq      # here: importing scipy costs a node ~1 s at start-up
             c = self._g_cache
             g0 = c[2] if c is not None and c[0] == mode and np.array_equal(c[1], x) else self._rk(mode, x, t, 0.0)[1]
             self._g_cache = None
