@@ -134,6 +134,10 @@ class Outputs:
     x_ee: np.ndarray         # end-effector position, base frame (m)
     force: np.ndarray        # force of the surface on the end effector, base frame (N)
     energy: float            # total energy (J)
+    # The contact model's extras (fjr_plant/contact.py); the bilateral defaults below:
+    tangential_force: np.ndarray | None = None  # F_t along the surface tangent t̂ (N); None: frictionless
+    in_contact: bool = True  # the surface touches the end effector (bilateral: always)
+    mode: str = "bilateral"  # contact mode: bilateral | free | slide | stick | compliant
 
 
 class Simulator:
@@ -258,6 +262,16 @@ class Simulator:
         else:
             self.t += h
         return self.x
+
+    #: The contact flag of constraint_state: the bilateral constraint always holds.
+    in_contact = True
+
+    def measure(self) -> list[np.ndarray]:
+        """λ, σ, A q̇, x_ee, force, energy at the state, in reused buffers (no copies; the
+        order of :func:`build_outputs`): what a plant node publishes each period."""
+        f = self._outputs
+        f.inputs[0][:] = self.x
+        return f.eval()
 
     def outputs(self) -> Outputs:
         f = self._outputs
