@@ -29,9 +29,9 @@ from scipy.optimize import brentq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # repo root: fjr_plant, bench
 
-from bench.common import env_info, write_results  # noqa: E402
-from fjr_common.params import load_yaml_section  # noqa: E402
-from fjr_plant.plant_config import PLANT_SCHEMA, build_plant  # noqa: E402
+from bench.common import env_info, write_results
+from fjr_common.params import load_yaml_section
+from fjr_plant.plant_config import PLANT_SCHEMA, build_plant
 
 TUNED = Path(__file__).resolve().parent.parent / "config" / "tuned.yaml"
 

@@ -72,7 +72,8 @@ def cmd_get(cli: CliNode, args) -> int:
 
 def cmd_list(cli: CliNode, args) -> int:
     for t in Managed(cli, args.node, args.timeout).available():
-        print(f"- {t.transition.label} [{t.transition.id}]\n\tStart: {t.start_state.label}\n\tGoal: {t.goal_state.label}")
+        print(f"- {t.transition.label} [{t.transition.id}]\n\tStart: {t.start_state.label}\n"
+              f"\tGoal: {t.goal_state.label}")
     return EXIT_OK
 
 

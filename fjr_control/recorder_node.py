@@ -47,6 +47,7 @@ from fjr_common.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, decla
 
 from .bag import BagWriter
 from .rerun_log import CONTROLLER_ARRAY_FIELDS, Geometry, RunLogger, make_blueprint, stamp_ns
+from .viewer import spawn_viewer
 
 __all__ = ["RECORDER_SCHEMA", "RecorderNode", "open_recording", "check_url", "check_path", "run", "main",
            "EXIT_BAD_PARAMETERS", "SINKS", "TOPICS"]
@@ -157,9 +158,8 @@ def open_recording(v: dict, blueprint) -> rr.RecordingStream:
             raise ParameterError("recorder: parameter 'sink': 'spawn' opens a viewer window but there is no "
                                  "display (DISPLAY and WAYLAND_DISPLAY are unset); use sink:=save, or "
                                  "sink:=connect to a viewer running elsewhere")
-        try:
-            rec.spawn(default_blueprint=blueprint)
-            check_url(DEFAULT_URL, v["connect_timeout_s"])
+        try:   # rr.spawn has no bind option and its viewer listens on 0.0.0.0:9876; this one on 127.0.0.1
+            spawn_viewer(rec, default_blueprint=blueprint)          # waits (≤ 10 s) until it listens
         except Exception as e:  # noqa: BLE001 - any failure to start the viewer
             raise ParameterError(f"recorder: parameter 'sink': could not spawn a viewer: {e}") from None
         return rec

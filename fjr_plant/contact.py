@@ -227,7 +227,8 @@ def build_contact_functions(robot: FlexibleJointRobot) -> dict[str, cs.Function]
 
     ``step_<mode>(x, t, τ, dist, p, cp, h) → (x⁺, g(x⁺))``: one classical RK4 step of size h in
     a mode (slide: then the bilateral simulator's projection onto σ = 0, A q̇ = 0; stick: onto
-    x_ee = x_s, J q̇ = 0; free and compliant: none) and the mode's event functions at x⁺. ``probe(x, p, cp)``: every event function
+    x_ee = x_s, J q̇ = 0; free and compliant: none) and the mode's event functions at x⁺.
+    ``probe(x, p, cp)``: every event function
     and output at a state. ``impact(x, p, e)``: Newton's impact law on the link side.
     """
     n = robot.n
@@ -254,7 +255,7 @@ def build_contact_functions(robot: FlexibleJointRobot) -> dict[str, cs.Function]
     fvt = cs.Function("vt", [xsym, p], [T["vt"]])
     fsig = cs.Function("sig", [xsym, p], [T["sigma"]])
     for mode, rhs in dyn.items():
-        def fx(xx, tt):
+        def fx(xx, tt, rhs=rhs):
             return rhs(xx, tt, tau, dist, p, cp)[0]
         k1 = fx(X, t)
         k2 = fx(X + 0.5 * H * k1, t + 0.5 * H)
@@ -514,7 +515,7 @@ class ContactSimulator(Simulator):
                 if g0[i] < 0 or (g0[i] == 0 and names[i] in ("release", "slip")):
                     theta = 0.0        # the guard already fails at the start (a tangency to round-off)
                 else:
-                    theta = brentq(lambda th: self._rk(mode, x, t, th)[1][i], 0.0, remaining,
+                    theta = brentq(lambda th, mode=mode, x=x, t=t, i=i: self._rk(mode, x, t, th)[1][i], 0.0, remaining,
                                    xtol=1e-15 * max(remaining, 1e-300), rtol=4 * np.finfo(float).eps, maxiter=200)
                 if best is None or theta < best_theta:
                     best_theta, best = theta, names[i]

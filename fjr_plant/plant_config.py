@@ -99,7 +99,8 @@ PLANT_SCHEMA = Schema("plant", [
     Param("contact.friction", "string", "none",
           "Surface friction: 'none'; 'coulomb' (exact stick–slip events, unilateral only); 'tanh' "
           "(F_t = −μλ tanh(v_t / contact.friction_velocity)).", choices=FRICTIONS),
-    Param("contact.friction_coefficient", "double", 0.3, "Coulomb μ: the friction force is at most μλ.", min=0.0, max=100.0),
+    Param("contact.friction_coefficient", "double", 0.3, "Coulomb μ: the friction force is at most μλ.",
+          min=0.0, max=100.0),
     Param("contact.friction_velocity", "double", 1e-3, "tanh friction: the velocity scale v_ε.",
           min=1e-9, max=100.0, unit="m/s"),
     Param("contact.stiffness", "double", 1e5, "Compliant: normal stiffness k.", min=1e-3, max=1e12, unit="N/m"),

@@ -36,9 +36,7 @@ from fjr_common.managed import ManagedLoopNode, TransitionCallbackReturn
 from fjr_common.cdr import CdrError, JointStateWriter, WrenchStampedWriter, parse_float64_multiarray
 from fjr_common.interfaces import parse_stamp_label
 
-from .codegen import compile_function
 from .plant_config import PLANT_SCHEMA, build_plant
-from .simulator import build_outputs
 
 __all__ = ["PlantNode", "main", "run", "PUBLISHER_DEPTH", "COMMAND_DEPTH", "EXIT_BAD_PARAMETERS"]
 
@@ -47,6 +45,7 @@ PUBLISHER_DEPTH = 10000       # state publishers (reliable); /clock too. Deep wr
 COMMAND_DEPTH = 10            # effort_controller/commands subscription (reliable)
 REFUSAL_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about refused commands
 SUBSCRIBER_POLL_S = 0.02      # how often to look for subscribers before state 0
+WAIT_LOG_PERIOD_S = 5.0       # while waiting for them: say what for at once, then every this many seconds
 REALTIME_OBSERVE_EVERY_N = 10   # observe_every_n 0 (auto) in realtime: constraint_state every 10th state
 EVENT_LOG_PERIOD_S = 1.0      # at most one INFO/WARN per this many seconds about command outages
 FINAL_ACK_TIMEOUT_S = 10.0    # at the end, wait at most this long for every state to be acked: a
@@ -75,6 +74,7 @@ class PlantNode(ManagedLoopNode):
 
     def __init__(self, **kwargs):
         super().__init__("plant", PLANT_SCHEMA, **kwargs)
+        self._next_wait_log = 0.0        # when to say again what state 0 waits for (_log_waiting)
         self._diag = diag.Diagnostics(self, "plant", self._health)
         self.start_unmanaged()
 
@@ -110,7 +110,7 @@ class PlantNode(ManagedLoopNode):
                             if v["duration_s"] > 0 else None)
         self._observe_every = v["observe_every_n"] or (1 if self.lockstep else REALTIME_OBSERVE_EVERY_N)
         self._cs_published = 0
-        self._cs_events = (-1, -1, None)     # refused, timeouts, safe torque at the last constraint_state
+        self._cs_events = (-1, -1, None, None)   # refused, timeouts, safe torque, contact at the last one
         self._outage_log = -math.inf         # the last command-outage log line (throttled)
         self._outages_unlogged = 0
 
@@ -118,10 +118,8 @@ class PlantNode(ManagedLoopNode):
         x = sim.x
         self._q, self._qd, self._qm, self._qmd = (x[i * n:(i + 1) * n] for i in range(4))
         self._K = np.asarray(v["joint_stiffness"], dtype=float)
-        # Our own evaluator of the measurements (same generated code as Simulator.outputs,
-        # cached), with buffers reused every step instead of fresh copies.
-        self._meas = compile_function(build_outputs(plant.robot))
-        self._meas.inputs[1][:] = sim.p
+        # The measurements (λ, σ, A q̇, x_ee, the full contact force, energy) of the simulator's own
+        # evaluator for its contact model, in reused buffers: Simulator.measure / ContactSimulator.measure.
 
         # Torque bookkeeping.
         self._tau_cmd = np.zeros(n)      # latest valid command (realtime) / this step's answer
@@ -301,8 +299,7 @@ class PlantNode(ManagedLoopNode):
 
     def _measure(self) -> list[np.ndarray]:
         """λ, σ, A q̇, x_ee, force, energy at the current state (reused buffers)."""
-        self._meas.inputs[0][:] = self.plant.sim.x
-        return self._meas.eval()
+        return self.plant.sim.measure()
 
     def _publish_state(self) -> None:
         sim = self.plant.sim
@@ -330,7 +327,8 @@ class PlantNode(ManagedLoopNode):
         self._pub.publish(self._js_pub, self._js.bytes())
         self._published += 1
         final = self._final_step is not None and sim.steps >= self._final_step
-        events = (self._refused, self._timeouts, self._safe_active)
+        in_contact = bool(sim.in_contact)
+        events = (self._refused, self._timeouts, self._safe_active, in_contact)
         if final or events != self._cs_events or self._published % self._observe_every == 1 % self._observe_every:
             # observability after the hot path: every observe_every_n-th state, each change of the
             # command's fate (refused, timed out, safe torque on/off), and the last state
@@ -345,6 +343,7 @@ class PlantNode(ManagedLoopNode):
             cs.late_ticks = self._late_ticks
             cs.skipped_states = self._skipped
             cs.safe_torque_active = self._safe_active
+            cs.in_contact = in_contact
             cs.sequence = self._cs_published
             cs.states_published = self._published
             self._pub.publish(self._cs_pub, cs)
@@ -372,6 +371,7 @@ class PlantNode(ManagedLoopNode):
                 continue
             if not self._started:
                 if not self._subscribers_ready():
+                    self._log_waiting()
                     loop.spin_once(SUBSCRIBER_POLL_S)
                     continue
                 self.get_logger().info(
@@ -386,6 +386,21 @@ class PlantNode(ManagedLoopNode):
                 self._spin_lockstep()
             else:
                 self._spin_realtime()
+
+    def _log_waiting(self) -> None:
+        """Say what state 0 waits for and on which domain: at once, then every WAIT_LOG_PERIOD_S (a plant
+        started on a domain with no controller would otherwise print nothing until one appears)."""
+        now = time.monotonic()
+        if now < self._next_wait_log:
+            return
+        self._next_wait_log = now + WAIT_LOG_PERIOD_S
+        v = self.values
+        n, m = v["start_after_subscribers"], v["start_after_observers"]
+        have = [(self._js_pub, n), (self._wrench_pub, n)] + ([(self._cs_pub, m)] if m else [])
+        counts = ", ".join(f"{p.topic_name} {p.get_subscription_count()}/{k}" for p, k in have)
+        self.get_logger().info(
+            f"waiting for subscribers before state 0 ({counts}) on ROS_DOMAIN_ID={self.context.get_domain_id()}: "
+            "start the controller with the same ROS_DOMAIN_ID, or set start_after_subscribers:=0")
 
     def _subscribers_ready(self) -> bool:
         v = self.values

@@ -27,3 +27,5 @@ uint64 late_ticks
 uint64 skipped_states
 # true while the plant applies its safe torque (no valid command yet, or refused/timed out)
 bool safe_torque_active
+# the end effector is on the surface (bilateral: always; unilateral: in contact, not in flight)
+bool in_contact

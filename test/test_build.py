@@ -56,6 +56,7 @@ def test_constraint_state_fields():
         "late_ticks": "uint64",
         "skipped_states": "uint64",
         "safe_torque_active": "boolean",
+        "in_contact": "boolean",
     }
 
 

@@ -150,7 +150,8 @@ class Ref:
                     guards.append(("stop", lambda tt, xx: s * self.vt(xx)))
             else:
                 guards = [("release", lambda tt, xx: self.accel("stick", xx)[1]),
-                          ("slip", lambda tt, xx: self.mu * self.accel("stick", xx)[1] - abs(self.accel("stick", xx)[2]))]
+                          ("slip", lambda tt, xx: self.mu * self.accel("stick", xx)[1]
+                           - abs(self.accel("stick", xx)[2]))]
             evs = []
             for _, g in guards:
                 g.terminal, g.direction = True, -1

@@ -34,6 +34,10 @@ export AMENT_PREFIX_PATH="$VIRTUAL_ENV"
 unset _ROS_WHEELS_BOOTSTRAP_COMPLETE
 source "$_fjr_root/install/setup.bash"
 
+# ros2cli is not in the PyPI wheels: fjr's stand-ins for `ros2 param` and `ros2 lifecycle`
+fjr-param() { python -m fjr_common.param_cli "$@"; }
+fjr-lifecycle() { python -m fjr_common.lifecycle_cli "$@"; }
+
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 if [ -z "${ROS_DOMAIN_ID:-}" ]; then
   export ROS_DOMAIN_ID=$(( $$ % 100 + 1 ))

@@ -56,8 +56,9 @@ def realtime(name: str = "realtime") -> str:
             f"{L['max_abs_position_error_rad']:.3g} rad, max |λ̃| {L['max_abs_force_error_N']:.3g} N, TV "
             f"{' / '.join(f'{x:.1f}' for x in L['torque_total_variation_Nm_per_s'])} N·m/s. Latency is state stamp "
             "→ command arrival at the plant, ms. " + host(r), "",
-            "| scheduling | run | outcome | max \\|e_p\\| rad | max \\|λ̃\\| N | TV N·m/s | on time | answered in time | "
-            "latency p50 / p99 / max | re-starts | recorder missed | CPU cores plant / controller / recorder (total) |",
+            "| scheduling | run | outcome | max \\|e_p\\| rad | max \\|λ̃\\| N | TV N·m/s | on time | "
+            "answered in time | latency p50 / p99 / max | re-starts | recorder missed | "
+            "CPU cores plant / controller / recorder (total) |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key, runs in r["realtime"].items():
         for i, x in enumerate(runs):
@@ -67,8 +68,8 @@ def realtime(name: str = "realtime") -> str:
                         f"{_pct(x['answered_in_time_fraction'])} | {fmt_lat(x['command_latency_ms'])} | "
                         f"{x.get('restarts', '–')} | {sum(x['recorder_missed'].values())} | {_cpu(x)} |")
         e = r["echo"][key]
-        rows.append(f"| {key} | echo | | | | | {_pct(e['on_time_fraction'])} | {_pct(e['answered_in_time_fraction'])} | "
-                    f"{fmt_lat(e['command_latency_ms'])} | | | {_cpu(e)} |")
+        rows.append(f"| {key} | echo | | | | | {_pct(e['on_time_fraction'])} | "
+                    f"{_pct(e['answered_in_time_fraction'])} | {fmt_lat(e['command_latency_ms'])} | | | {_cpu(e)} |")
     rows += ["", "| target | " + " | ".join(r["targets"]) + " |", "|---|" + "---|" * len(r["targets"])]
     first = next(iter(r["targets"].values()))
     want = first.get("targets", {"on_time": 0.999, "answered_in_time": 0.995, "cpu_total_cores": 1.2})
