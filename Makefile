@@ -9,6 +9,7 @@
 #                   MODE=realtime make demo for the realtime plant (default: the file's lockstep)
 #   make bench      benchmarks into bench/results/ (figures, not tests)
 #   make bench-realtime  the 1 kHz loop over ROS 2, 5 runs with and without SCHED_FIFO (~17 min)
+#   make bench-realtime-one-core  the same with every process on one core (a host twice as slow)
 #   make soak       10 minutes realtime: memory, drift, messages published vs recorded (not in CI)
 #   make fuzz       the long malformed-traffic test of both nodes on a live loop
 #   make faults     the realtime fault rows that depend on the load (left out of make test)
@@ -135,6 +136,12 @@ RT_RUNS ?= 5
 RT_SECONDS ?= 60
 bench-realtime: build
 	@source tools/env.sh && python bench/bench_realtime.py --runs $(RT_RUNS) --seconds $(RT_SECONDS)
+
+# The same with every process on CPU 0 (taskset -c 0): the emulation of a host twice as slow.
+.PHONY: bench-realtime-one-core
+bench-realtime-one-core: build
+	@source tools/env.sh && python bench/bench_realtime.py --runs $(RT_RUNS) --seconds $(RT_SECONDS) --cpus 0 \
+	  --name realtime_one_core
 
 # 10 minutes realtime at 1 kHz, plant + controller + recorder (not in CI):
 # memory slope, constraint drift, late ticks, messages published vs recorded. bench/results/soak.json.

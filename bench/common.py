@@ -187,6 +187,7 @@ def env_info() -> dict:
         "env": {k: os.environ.get(k) for k in _ENV_VARS},
         "timer_overhead_ns": timer_overhead_ns(),
         "host_speed": host_speed(),
+        "load_average_1_5_15": list(os.getloadavg()),   # other work on the host when the figures were written
     }
 
 

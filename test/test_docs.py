@@ -47,6 +47,14 @@ def test_parameters_md_is_what_the_schemas_generate():
         assert len(names) == len(set(names)) and set(names) == names_expected, set(names) ^ names_expected
 
 
+def test_results_md_is_what_the_results_give():
+    spec = importlib.util.spec_from_file_location("results_tables", REPO / "tools" / "results_tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    text = (REPO / "docs" / "results.md").read_text()
+    assert module.render(text) == text, "docs/results.md is out of date: run python tools/results_tables.py"
+
+
 def test_parameter_tables_are_well_formed():
     text = (REPO / "docs" / "parameters.md").read_text()
     tables = re.findall(r"((?:^\|.*\|\n)+)", text, flags=re.M)

@@ -121,6 +121,10 @@ def gap() -> str:
 
 def soak() -> str:
     s = json.loads((RESULTS / "soak.json").read_text())
+    return _soak(s) + " " + host(s)
+
+
+def _soak(s: dict) -> str:
     slope = ", ".join(f"{n} {v:+.3f} MB/min" for n, v in s["rss_slope_mb_per_min"].items() if v is not None)
     growth = ", ".join(f"{n} {v:+.2f} MB" for n, v in s["rss_growth_mb_after_warmup"].items() if v is not None)
     pv = s["published_vs_recorded"] or {}
