@@ -36,6 +36,7 @@ from fjr_common.managed import ManagedLoopNode, TransitionCallbackReturn
 from fjr_common.cdr import CdrError, JointStateWriter, WrenchStampedWriter, parse_float64_multiarray
 from fjr_common.interfaces import parse_stamp_label
 
+from .hold import WallClockHold
 from .plant_config import PLANT_SCHEMA, build_plant
 
 __all__ = ["PlantNode", "main", "run", "PUBLISHER_DEPTH", "COMMAND_DEPTH", "EXIT_BAD_PARAMETERS"]
@@ -81,7 +82,7 @@ class PlantNode(ManagedLoopNode):
     # -- lifecycle (docs/interfaces.md): configure builds, activate runs the clock, deactivate pauses
     def on_activate(self, state) -> TransitionCallbackReturn:
         if self._started and not self.lockstep:  # resume: the clock re-based, sim time goes on from k·dt
-            self._t0 = time.monotonic() - self._k * self.dt - self._offset
+            self.hold.resume(time.monotonic())
         self._active = True
         self.get_logger().info("active" + (" again: the simulation goes on" if self._started else ""))
         return TransitionCallbackReturn.SUCCESS
@@ -123,13 +124,11 @@ class PlantNode(ManagedLoopNode):
 
         # Torque bookkeeping.
         self._tau_cmd = np.zeros(n)      # latest valid command (realtime) / this step's answer
-        self._cmd_valid = False          # realtime: apply _tau_cmd (else the safe torque)
-        self._tau = plant.safe_torque()  # applied over the step that ended at the current state
-        self._safe_active = True
+        # the torque in force, the wall clock (realtime), the command watchdog and their counters (hold.py)
+        self.hold = WallClockHold(sim, plant.safe_torque, v["command_timeout_periods"], self._log_outage)
         self._finite = np.zeros(n, dtype=bool)
         self._abs = np.zeros(n)
         self._refused = 0
-        self._timeouts = 0
         self._ignored = 0                # commands with no state awaiting an answer / for another state
         self._nonfinite = 0              # torques caught non-finite at the simulator's door
         self._republished = 0            # lockstep: state 0 re-published before the first answer
@@ -139,23 +138,14 @@ class PlantNode(ManagedLoopNode):
         self._max_sigma_dot = np.zeros(m)
         self._tmp_m = np.zeros(m)
 
-        # Realtime clock (sim time t = k·dt follows the wall clock from t0) and its accounting.
-        self._t0 = math.nan              # monotonic wall time of state 0
-        self._k = 0                      # index of the latest published state
-        self._late_ticks = 0
-        self._skipped = 0
+        # Accounting of the realtime clock (its state: self.hold).
         self._published = 0
-        self._cmd_k = -1                 # realtime: state index current when the last valid command came
-        self._timed_out = False          # realtime: the command watchdog holds the safe torque
-        self._in_time = 0                # realtime: states whose answer came before the next state was due
-        self._answered_k = -1            # the latest state index an arrived command answered
         self._commands = 0
         self._stats = bool(v["stats_path"])
         self._lateness = array.array("d")       # publish wall time − (t0 + k·dt), per published state
         self._cmd_latency = array.array("d")    # command arrival − (t0 + stamp), per command
         self._period_s = array.array("d")       # wall time between consecutive published states
         self._last_pub: float | None = None
-        self._offset = 0.0               # realtime: seconds of the current period already integrated
 
         # Messages, allocated once; the headers share one Time, refilled per state.
         self._stamp = Time()
@@ -242,10 +232,10 @@ class PlantNode(ManagedLoopNode):
             label, data = "", np.full(self.n + 1, np.nan)
             self.get_logger().error(f"malformed command bytes ({e})")
         ns = parse_stamp_label(label)
-        k_cur = self._k
-        k_ans = k_cur if ns is None else round(ns / self._dt_ns)
+        hold = self.hold
+        k_ans = hold.k if ns is None else round(ns / self._dt_ns)
         if self.lockstep:
-            if not self._awaiting or k_ans != k_cur:
+            if not self._awaiting or k_ans != hold.k:
                 self._ignored += 1       # no state awaits an answer, or it answers another state
                 return
             self._answered = True
@@ -254,35 +244,16 @@ class PlantNode(ManagedLoopNode):
             return
         # realtime: in force from its arrival on (the period so far is integrated with the
         # torque that was in force), whatever state it answered
-        valid = self._accept(data)
-        if valid or self._cmd_valid:             # the torque in force changes
-            into = arrival - (self._t0 + self._k * self.dt)
-            if self._offset < into < self.dt:
-                self.plant.sim.advance(self._tau, into - self._offset)
-                self._offset = into
-            if valid:
-                self._tau[:] = self._tau_cmd
-                self._safe_active = False
-                self._cmd_k = k_cur
-                if self._timed_out:
-                    self._timed_out = False
-                    self._log_outage(f"commands are back at t = {self._k * self.dt:.3f} s", warn=False)
-            else:
-                self._tau[:] = self.plant.safe_torque()
-                self._safe_active = True
-        self._cmd_valid = valid
-        if k_ans > self._answered_k:
-            self._answered_k = k_ans
-            if arrival < self._t0 + (k_ans + 1) * self.dt:
-                self._in_time += 1       # before the next state was due
+        hold.command(arrival, self._tau_cmd if self._accept(data) else None, k_ans)
         if self._stats:
-            self._cmd_latency.append(arrival - (self._t0 + k_ans * self.dt))
+            self._cmd_latency.append(arrival - hold.due(k_ans))
 
     # -- stepping and publishing ----------------------------------------------------------
     def _advance(self, use_command: bool, periods: int) -> None:
         """``periods`` control periods with the command (if use_command) or the safe torque, held."""
+        hold = self.hold
         tau = self._tau_cmd if use_command else self.plant.safe_torque()
-        self._safe_active = not use_command
+        hold.safe_active = not use_command
         if not np.isfinite(tau, out=self._finite).all():  # cannot happen: commands are checked
             self._nonfinite += 1
             self.get_logger().error(f"non-finite torque {tau.tolist()} at step {self.plant.sim.steps}; "
@@ -290,12 +261,12 @@ class PlantNode(ManagedLoopNode):
             tau = self.plant.safe_torque()
             if not np.isfinite(tau).all():
                 tau = np.zeros(self.n)
-            self._safe_active = True
-        self._tau[:] = tau
+            hold.safe_active = True
+        hold.tau[:] = tau
         sim = self.plant.sim
         for _ in range(periods):
-            sim.step(self._tau)
-        self._k = sim.steps
+            sim.step(hold.tau)
+        hold.k = sim.steps
 
     def _measure(self) -> list[np.ndarray]:
         """λ, σ, A q̇, x_ee, force, energy at the current state (reused buffers)."""
@@ -313,7 +284,7 @@ class PlantNode(ManagedLoopNode):
         self._vel_qmd[:] = self._qmd
         np.subtract(self._qm, self._q, out=self._eff_link)
         np.multiply(self._eff_link, self._K, out=self._eff_link)
-        self._eff_rotor[:] = self._tau
+        self._eff_rotor[:] = self.hold.tau
         self._force[:2] = force
         ns = sim.steps * self._dt_ns
         self._js.set_stamp(ns)
@@ -328,7 +299,8 @@ class PlantNode(ManagedLoopNode):
         self._published += 1
         final = self._final_step is not None and sim.steps >= self._final_step
         in_contact = bool(sim.in_contact)
-        events = (self._refused, self._timeouts, self._safe_active, in_contact)
+        hold = self.hold
+        events = (self._refused, hold.timeouts, hold.safe_active, in_contact)
         if final or events != self._cs_events or self._published % self._observe_every == 1 % self._observe_every:
             # observability after the hot path: every observe_every_n-th state, each change of the
             # command's fate (refused, timed out, safe torque on/off), and the last state
@@ -336,13 +308,13 @@ class PlantNode(ManagedLoopNode):
             self._cs_lam[:] = lam
             self._cs_sigma[:] = sigma
             self._cs_sigma_dot[:] = sigma_dot
-            self._cs_tau[:] = self._tau
+            self._cs_tau[:] = hold.tau
             cs = self._cs
             cs.refused_commands = self._refused
-            cs.command_timeouts = self._timeouts
-            cs.late_ticks = self._late_ticks
-            cs.skipped_states = self._skipped
-            cs.safe_torque_active = self._safe_active
+            cs.command_timeouts = hold.timeouts
+            cs.late_ticks = hold.late_ticks
+            cs.skipped_states = hold.skipped
+            cs.safe_torque_active = hold.safe_active
             cs.in_contact = in_contact
             cs.sequence = self._cs_published
             cs.states_published = self._published
@@ -350,7 +322,7 @@ class PlantNode(ManagedLoopNode):
             self._cs_published += 1
         if self._stats and self._started:
             done_at = time.monotonic()
-            self._lateness.append(done_at - (self._t0 + sim.steps * self.dt))
+            self._lateness.append(done_at - hold.due(sim.steps))
             if self._last_pub is not None:
                 self._period_s.append(done_at - self._last_pub)
             self._last_pub = done_at
@@ -378,7 +350,7 @@ class PlantNode(ManagedLoopNode):
                     f"{self._js_pub.get_subscription_count()} subscriber(s) on joint_states, "
                     f"{self._cs_pub.get_subscription_count()} on constraint_state: publishing state 0")
                 self._started = True
-                self._t0 = time.monotonic()
+                self.hold.start(time.monotonic())
                 self._publish_state()
             elif self.lockstep and self._awaiting:
                 self._publish_state()            # resumed: offer the current state again
@@ -415,57 +387,21 @@ class PlantNode(ManagedLoopNode):
         integrates the missed whole periods too, under the torque in force, and publishes
         one state. After command_timeout_periods without a valid command the safe torque
         is in force until the next one."""
-        loop, dt, sim = self.loop, self.dt, self.plant.sim
-        timeout = self.values["command_timeout_periods"]
-        final = self._final_step
+        loop, hold = self.loop, self.hold
         while not self.done.done() and loop.ok() and self._active:
-            t0 = self._t0                        # re-based when the plant is activated again
-            deadline = t0 + (self._k + 1) * dt
+            deadline = hold.deadline()           # re-based when the plant is activated again
             now = time.monotonic()
             while now < deadline and self._active:
                 loop.spin_once(deadline - now)
                 now = time.monotonic()
             if not self._active:                 # deactivated mid-period: integrate up to now, then pause
-                into = min(now - (t0 + self._k * dt), dt)
-                if self._offset < into < dt:
-                    sim.advance(self._tau, into - self._offset)
-                    self._offset = into
+                hold.pause(now)
                 break
-            periods = int((now - t0) / dt) - self._k
-            if final is not None:
-                periods = min(periods, final - self._k)
-            if periods > 1:
-                self._late_ticks += 1
-                self._skipped += periods - 1
-            for i in range(periods):
-                if i == 0:
-                    sim.advance(self._tau, dt - self._offset, completes_period=True)
-                    self._offset = 0.0
-                else:
-                    if self._safe_active:        # the brake is a feedback: re-evaluated each period
-                        self._tau[:] = self.plant.safe_torque()
-                    sim.step(self._tau)
-                if i < periods - 1:
-                    self._command_watchdog(timeout)   # within a catch-up too: a stalled plant brakes in time
-            self._k = sim.steps
+            hold.tick(now, self._final_step)
             self._publish_state()                # reports the torque of the period that ended
-            self._command_watchdog(timeout)
-            if self._safe_active:
-                self._tau[:] = self.plant.safe_torque()
+            hold.after_publish()
 
-    def _command_watchdog(self, timeout: int) -> None:
-        """After ``timeout`` periods without a valid command: the safe torque, counted once per outage."""
-        sim = self.plant.sim
-        if timeout and not self._timed_out and self._cmd_valid and sim.steps - self._cmd_k > timeout:
-            self._timed_out = True
-            self._timeouts += 1
-            self._safe_active = True
-            self._tau[:] = self.plant.safe_torque()
-            self._log_outage(f"no valid command for {sim.steps - self._cmd_k} periods (command_timeout_periods "
-                             f"{timeout}): the safe torque '{self.values['safe_torque']}' until one arrives "
-                             f"(timeout #{self._timeouts})")
-
-    def _log_outage(self, text: str, *, warn: bool = True) -> None:
+    def _log_outage(self, text: str, warn: bool = True) -> None:
         """Command outages and their ends, logged at most once per EVENT_LOG_PERIOD_S (each log call
         costs the loop ≈ 0.1 ms: rclpy's logger looks up its caller), the others counted in the next line."""
         now = time.monotonic()
@@ -495,7 +431,7 @@ class PlantNode(ManagedLoopNode):
             if not self._answered:
                 self._republished += 1       # nobody answers yet: offer state 0 again
             else:
-                self._timeouts += 1
+                self.hold.timeouts += 1
                 self._advance(False, 1)
             self._publish_state()
 
@@ -514,21 +450,21 @@ class PlantNode(ManagedLoopNode):
         runs), else OK."""
         if not self._configured:
             return diag.WARN, "unconfigured (lifecycle)", {}
-        c = (self._published, self._refused, self._late_ticks, self._timeouts)
+        c = (self._published, self._refused, self.hold.late_ticks, self.hold.timeouts)
         d = [a - b for a, b in zip(c, self._diag_counts)]
         self._diag_counts = c
         values = {"states_published": c[0], "refused_commands": c[1], "late_ticks": c[2], "command_timeouts": c[3],
-                  "skipped_states": self._skipped, "safe_torque_active": self._safe_active,
+                  "skipped_states": self.hold.skipped, "safe_torque_active": self.hold.safe_active,
                   "timing_mode": self.values["timing_mode"], "max_abs_sigma": float(self._max_sigma.max()),
                   "publish_failures": self._pub.failures}
         if not self._active:
             return diag.WARN, "inactive (lifecycle): paused", values
         if not self._started:
             return diag.WARN, "waiting for subscribers before state 0", values
-        if self._timed_out:
+        if self.hold.timed_out:
             return diag.ERROR, "no valid command: the safe torque is applied (command watchdog)", values
         problems = [f"{n} {what}" for n, what in ((d[1], "command(s) refused"), (d[2], "late tick(s)")) if n]
-        if self._safe_active:
+        if self.hold.safe_active:
             problems.append("safe torque applied")
         if rt_loop.realtime_dropped:
             problems.append("real-time priority dropped (SIGXCPU)")
@@ -539,33 +475,33 @@ class PlantNode(ManagedLoopNode):
     # -- summary --------------------------------------------------------------------------
     def stats(self) -> dict:
         lat = np.asarray(self._lateness)
-        due = self._k + 1
+        due = self.hold.k + 1
         on_time = int((lat <= self.dt).sum()) if lat.size else None
         return {"timing_mode": self.values["timing_mode"], "loop": self.values["loop"],
                 "rate_hz": self.values["rate_hz"], "states_published": self._published, "states_due": due,
                 "constraint_states_published": self._cs_published, "observe_every_n": self._observe_every,
                 "blas_threads": blas_threads(),
-                "states_on_time": on_time, "late_ticks": self._late_ticks, "skipped_states": self._skipped,
-                "commands_received": self._commands, "commands_answered_in_time": self._in_time,
-                "refused": self._refused, "timeouts": self._timeouts, "ignored": self._ignored,
+                "states_on_time": on_time, "late_ticks": self.hold.late_ticks, "skipped_states": self.hold.skipped,
+                "commands_received": self._commands, "commands_answered_in_time": self.hold.in_time,
+                "refused": self._refused, "timeouts": self.hold.timeouts, "ignored": self._ignored,
                 "lateness": _percentiles(lat), "command_latency": _percentiles(self._cmd_latency),
                 "period": _percentiles(self._period_s),
                 "max_abs_sigma": float(self._max_sigma.max()),
                 # realtime: state k was due at t0 + k/rate_hz on this machine's CLOCK_MONOTONIC
                 # (time.monotonic() in any process here): plant time of a wall instant, for tests
-                "t0_monotonic_s": None if math.isnan(self._t0) else self._t0,
+                "t0_monotonic_s": None if math.isnan(self.hold.t0) else self.hold.t0,
                 "wakeups": self.loop.wakeups, "taken": self.loop.taken}
 
     def summary(self) -> str:
         sim = self.plant.sim
         s = (f"{sim.steps} steps to t = {sim.t:.6g} s, {self._published} states published, {self._refused} refused, "
-             f"{self._timeouts} timeouts, max |σ| = {self._max_sigma.max():.3g}, "
+             f"{self.hold.timeouts} timeouts, max |σ| = {self._max_sigma.max():.3g}, "
              f"max |Aq̇| = {self._max_sigma_dot.max():.3g}")
         if self.lockstep:
             s += f", {self._ignored} ignored, state 0 re-published {self._republished} time(s)"
         else:
-            s += (f", {self._late_ticks} late ticks ({self._skipped} states skipped), "
-                  f"{self._in_time} answered in time")
+            s += (f", {self.hold.late_ticks} late ticks ({self.hold.skipped} states skipped), "
+                  f"{self.hold.in_time} answered in time")
         if self._nonfinite:
             s += f", {self._nonfinite} NON-FINITE torques replaced"
         return s
