@@ -15,6 +15,7 @@ import difflib
 import math
 import os
 import sys
+import time
 
 import numpy as np
 import rclpy
@@ -172,8 +173,9 @@ def run_node(name: str, argv: list[str], make_node) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     if stopped is not None and summary is not None:
-        # The context is gone: log without the node (whose rosout publisher is invalid now).
-        rclpy.logging.get_logger(name).info(f"shut down ({stopped}): {summary}")
+        # The context is gone, and with it /rosout: rclpy's logger would print "Failed to publish log
+        # message to rosout" beside the line. The same line, in the console format, to stderr.
+        print(f"[INFO] [{time.time():.9f}] [{name}]: shut down ({stopped}): {summary}", file=sys.stderr, flush=True)
     return 0
 
 
