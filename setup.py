@@ -38,5 +38,6 @@ if __name__ == "__main__":                  # importable: test_build.py reads RO
         entry_points={"console_scripts": [
             "fjr-sim = fjr_control.sim:main",
             "fjr-figures = fjr_control.figures:main",
+            "fjr-identify = fjr_control.identify:main",
         ]},
     )
