@@ -17,23 +17,31 @@ gravity (the robot description) are known. ``B = diag(b_i)`` is an optional visc
 friction (``--friction``; not in the paper's model (3), not in the simulated plant, and not a
 controller parameter: reported only). A disturbance τ_d of (3) is not modelled.
 
-**Derivatives.** q̈ and q̈_m come from the recorded velocities q̇, q̇_m with a
-Savitzky–Golay filter (``scipy.signal.savgol_filter``: local cubic, ``polyorder`` 3, over a
-window of ``window_s`` = 0.05 s, 51 samples at 1 kHz; the gain of its smoothing is 0.9986 at
-5 Hz and 0.979 at 10 Hz, of its derivative 0.9992 and 0.988 of the exact one, well above
-the paper arm's joint mode, √(k/j) = 6.3 rad/s ≈ 1 Hz). The same filter (derivative order 0) is applied
-to every other signal (q, q̇, q_m, q̇_m, λ, τ), so both sides of each equation carry the same
-delay-free smoothing; half a window is dropped at each end.
+**Derivatives and the zero-order hold.** The plant holds each torque over a control period:
+τ_k, recorded with state k, acts over [t_k, t_{k+1}) — over [t_{k+D}, t_{k+D+1}) with a
+command delay of D periods (a realtime plant applies the answer one tick late: D = 1). So (3)
+is used in its exact sampled form, integrated over each period and divided by dt::
 
-**Alignment.** The plant holds each torque over a control period (zero-order hold): τ_k,
-recorded with state k, acts over [t_k, t_{k+1}) (one period later with a realtime plant's
-command delay). Over a window centred on t_k the held torque averages to the recorded one
-delayed by ``d + ½`` samples, d the command delay in periods. :func:`identify` therefore
-scans delays of 0, ½, 1, …, 3 samples of the (filtered) torque and keeps the one with the
-smallest residual of (3) (``torque_shift="auto"``); a lockstep run picks ½, a run with one
-period of command delay 1½ (test/test_identify.py). λ is the multiplier at the recorded
-state itself (the plant computes it from q, q̇, q_m at t_k), so it is used unshifted; the
-same scan over −1…1 samples is reported to confirm it (it picks 0 on clean recordings;
+    J_m (q̇_m,k+1 − q̇_m,k)/dt + K mean_k(q_m − q) [+ B mean_k(q̇_m)] = τ_{k−D}      (3, per period)
+
+exact but for the period means of the smooth q_m − q and q̇_m (trapezoid rule, O(dt²)). The
+link equation (2) holds at the samples t_k, q̈ is continuous there (the links are driven by
+the springs), and q̈ comes from the recorded q̇ by a Savitzky–Golay derivative. Both blocks'
+sequences then go through the same Savitzky–Golay smoothing (``scipy.signal.savgol_filter``:
+local cubic, ``polyorder`` 3, over ``window_s`` = 0.05 s, 51 samples at 1 kHz; its smoothing
+gain is 0.9986 at 5 Hz and 0.979 at 10 Hz, its derivative 0.9992 and 0.988 of the exact one,
+well above the paper arm's joint mode √(k/j) = 6.3 rad/s ≈ 1 Hz), which cuts sensor noise and
+leaves a linear equation exact; half a window is dropped at each end. Measured on the
+three-link arm's start (torque saturated at 200 N·m and rate limited, first 3 s): the
+per-period form fits J_m to 3·10⁻⁶ relative; the Savitzky–Golay smoothing of τ at the samples
+with the best half-sample shift (an earlier version) left 0.5 N·m of residual and J_m1 15 %
+low over a 20 s run.
+
+**Alignment.** D is found by the residual of (3) over D = 0…3 (``torque_delay="auto"``,
+each residual reported): a lockstep run gives 0, a run with one period of command delay 1
+(test/test_identify.py). λ is the multiplier at the recorded state itself (the plant computes
+it from q, q̇, q_m at t_k), so it is used unshifted; a scan of λ delayed by −1…1 samples
+(interpolated) is reported to confirm it (it picks 0 on clean recordings;
 ``lambda_shift="auto"`` uses its pick).
 
 **Fit.** Weighted linear least squares in two passes: ordinary least squares, then each
@@ -93,7 +101,7 @@ __all__ = ["Recording", "Estimate", "PoorExcitation", "load_recording", "read_ba
 DEFAULT_WINDOW_S = 0.05          # Savitzky–Golay window (s)
 DEFAULT_POLYORDER = 3            # Savitzky–Golay polynomial order
 DEFAULT_MAX_CONDITION = 100.0    # refuse fits where a parameter contributes < 1/100 of the largest (docstring)
-TORQUE_SHIFTS = tuple(np.arange(0.0, 3.01, 0.5))      # samples, scanned for the ZOH/command delay
+TORQUE_DELAYS = (0, 1, 2, 3)                         # command delays (periods) scanned
 LAMBDA_SHIFTS = (-1.0, -0.5, 0.0, 0.5, 1.0)           # samples, scanned to confirm λ's alignment
 _DESCRIPTION = Schema("robot description", ROBOT_DESCRIPTION, [check_robot_description])
 _DESCRIPTION_NAMES = tuple(p.name for p in ROBOT_DESCRIPTION)
@@ -214,17 +222,22 @@ def load_recording(path: str | Path, config: str | Path | None = None) -> Record
 # --------------------------------------------------------------------------- filtering
 @dataclass
 class Filtered:
-    """Savitzky–Golay filtered signals and the accelerations, edges dropped."""
+    """Filtered signals, edges dropped. Link block at the samples t_k: q, q̇, q̈ (Savitzky–Golay
+    derivative of q̇), q_m, λ. Rotor block over the control periods [t_k, t_{k+1}) (index k, the
+    first ``TORQUE_DELAYS[-1]`` periods dropped): the exact period means of q̈_m, (q_m − q) and
+    q̇_m, and the held τ_{k−D} for each command delay D in ``tau_by_delay``."""
 
     t: np.ndarray
     q: np.ndarray
     qd: np.ndarray
     qdd: np.ndarray
     qm: np.ndarray
-    qmd: np.ndarray
-    qmdd: np.ndarray
     lam: np.ndarray
-    tau: np.ndarray
+    t_period: np.ndarray
+    qmdd_period: np.ndarray
+    deflection_period: np.ndarray
+    qmd_period: np.ndarray
+    tau_by_delay: dict
     window: int            # samples
     polyorder: int
     dt: float
@@ -258,11 +271,22 @@ def filter_signals(rec: Recording, window_s: float = DEFAULT_WINDOW_S,
         raise ParameterError(f"{rec.source}: {len(t)} samples is too short for a {w}-sample window "
                              f"(needs ≥ {4 * w})")
 
-    def sg(x, deriv=0):
-        return savgol_filter(x, w, polyorder, deriv=deriv, delta=dt, axis=0)[h:len(t) - h]
+    def sg(x, deriv=0, trim=slice(h, len(t) - h)):
+        return savgol_filter(x, w, polyorder, deriv=deriv, delta=dt, axis=0)[trim]
 
+    # rotor block, per control period k: (3) integrated over [t_k, t_{k+1}) and divided by dt is
+    # exact under the zero-order hold: J_m (q̇_m,k+1 − q̇_m,k)/dt + K mean(q_m − q) [+ B mean(q̇_m)]
+    # = τ_{k−D}; the means of the smooth q_m − q and q̇_m by the trapezoid rule (error O(dt²)).
+    D = TORQUE_DELAYS[-1]
+    per = slice(h + D, len(t) - 1 - h)
+    d = rec.qm - rec.q
+    tau = sg(rec.tau[:-1], trim=slice(None))
     return Filtered(t=t[h:len(t) - h], q=sg(rec.q), qd=sg(rec.qd), qdd=sg(rec.qd, 1), qm=sg(rec.qm),
-                    qmd=sg(rec.qmd), qmdd=sg(rec.qmd, 1), lam=sg(rec.lam), tau=sg(rec.tau),
+                    lam=sg(rec.lam), t_period=0.5 * (t[:-1] + t[1:])[per],
+                    qmdd_period=sg(np.diff(rec.qmd, axis=0) / dt, trim=per),
+                    deflection_period=sg(0.5 * (d[:-1] + d[1:]), trim=per),
+                    qmd_period=sg(0.5 * (rec.qmd[:-1] + rec.qmd[1:]), trim=per),
+                    tau_by_delay={k: tau[per.start - k:per.stop - k] for k in TORQUE_DELAYS},
                     window=w, polyorder=polyorder, dt=dt)
 
 
@@ -325,17 +349,16 @@ def _link_system(Y: np.ndarray, A: np.ndarray, f: Filtered, lam: np.ndarray, P: 
     return Phi, np.einsum("kji,kj->ki", A, lam)
 
 
-def _rotor_system(f: Filtered, tau: np.ndarray, n: int, P: int, friction: bool):
-    """(Φ, y) of eq. (3)."""
-    N = len(f.t)
+def _rotor_system(f: Filtered, delay: int, n: int, P: int, friction: bool):
+    """(Φ, y) of eq. (3) per control period, the torque of ``delay`` periods before."""
+    N = len(f.t_period)
     Phi = np.zeros((N, n, P))
-    d = f.qm - f.q
     for i in range(n):
-        Phi[:, i, n + i] = d[:, i]
-        Phi[:, i, 2 * n + i] = f.qmdd[:, i]
+        Phi[:, i, n + i] = f.deflection_period[:, i]
+        Phi[:, i, 2 * n + i] = f.qmdd_period[:, i]
         if friction:
-            Phi[:, i, 3 * n + i] = f.qmd[:, i]
-    return Phi, tau
+            Phi[:, i, 3 * n + i] = f.qmd_period[:, i]
+    return Phi, f.tau_by_delay[delay]
 
 
 def _rms_residual(Phi: np.ndarray, y: np.ndarray) -> float:
@@ -366,9 +389,9 @@ class Estimate:
     weak: list[str]                       # parameters in the weak directions (empty when well conditioned)
     n: int
     friction: bool
-    torque_shift: float                   # samples
-    lambda_shift: float
-    torque_shift_residuals: dict          # shift → RMS residual of (3) (N·m)
+    torque_delay: int                     # command delay, control periods
+    lambda_shift: float                   # samples
+    torque_delay_residuals: dict          # delay → RMS residual of (3) (N·m)
     lambda_shift_residuals: dict          # shift → RMS residual of (2) (N·m)
     residual_rms: dict                    # "link i" / "rotor i" → RMS residual (N·m)
     samples: int
@@ -407,8 +430,8 @@ class Estimate:
         rows.append(f"condition number {self.condition:.3g} (limit {self.max_condition:.3g}); "
                     f"{self.samples} samples at {1 / self.dt:g} Hz, Savitzky–Golay {self.window} samples "
                     f"order {self.polyorder}")
-        rows.append(f"torque delay {self.torque_shift:g} samples (residual of (3) by delay: "
-                    + ", ".join(f"{s:g}: {r:.3g}" for s, r in self.torque_shift_residuals.items()) + " N·m)")
+        rows.append(f"command delay {self.torque_delay} periods (residual of (3) by delay: "
+                    + ", ".join(f"{s:g}: {r:.3g}" for s, r in self.torque_delay_residuals.items()) + " N·m)")
         rows.append(f"λ delay {self.lambda_shift:g} samples (residual of (2) by delay: "
                     + ", ".join(f"{s:g}: {r:.3g}" for s, r in self.lambda_shift_residuals.items()) + " N·m)")
         rows.append("RMS residual: " + ", ".join(f"{k} {v:.3g} N·m" for k, v in self.residual_rms.items())
@@ -424,9 +447,9 @@ class Estimate:
             "rotor_inertia": [float(x) for x in self.rotor_inertia],
             "rotor_viscous_friction": None if not self.friction else [float(x) for x in self.friction_coefficients],
             "condition_number": float(self.condition), "max_condition": float(self.max_condition),
-            "weakly_excited": list(self.weak), "torque_shift_samples": self.torque_shift,
+            "weakly_excited": list(self.weak), "torque_delay_periods": self.torque_delay,
             "lambda_shift_samples": self.lambda_shift,
-            "torque_shift_residuals_Nm": {str(k): v for k, v in self.torque_shift_residuals.items()},
+            "torque_delay_residuals_Nm": {str(k): v for k, v in self.torque_delay_residuals.items()},
             "lambda_shift_residuals_Nm": {str(k): v for k, v in self.lambda_shift_residuals.items()},
             "residual_rms_Nm": self.residual_rms, "samples": self.samples, "window_samples": self.window,
             "polyorder": self.polyorder, "sample_period_s": self.dt, "identify_time_s": self.seconds}
@@ -465,7 +488,7 @@ def _solve(A: np.ndarray, b: np.ndarray):
 
 
 def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: int = DEFAULT_POLYORDER,
-             friction: bool = False, torque_shift: float | str = "auto", lambda_shift: float | str = 0.0,
+             friction: bool = False, torque_delay: int | str = "auto", lambda_shift: float | str = 0.0,
              max_condition: float = DEFAULT_MAX_CONDITION, skip_s: float = 0.0,
              check: bool = True) -> Estimate:
     """Identify φ, K, J_m (and B with ``friction``) from a recording (module docstring).
@@ -483,8 +506,11 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
     n = reg.n
     P = 4 * n if friction else 3 * n
     # alignment: the delay of the recorded torque (ZOH, command delay) and of λ, by residual
-    best, tau_res = _scan(TORQUE_SHIFTS, lambda s: _rotor_system(f, _shift(f.tau, s), n, P, friction))
-    torque_shift = best if torque_shift == "auto" else float(torque_shift)
+    best, tau_res = _scan(TORQUE_DELAYS, lambda D: _rotor_system(f, D, n, P, friction))
+    if torque_delay == "auto":
+        torque_delay = int(best)
+    elif torque_delay not in TORQUE_DELAYS:
+        raise ParameterError(f"torque delay {torque_delay!r}: expected 'auto' or one of {TORQUE_DELAYS} periods")
     Y, A_rows = reg.rows(f.q, f.qd, f.qdd)
 
     def link_system(s):
@@ -493,20 +519,20 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
     best, lam_res = _scan(LAMBDA_SHIFTS, link_system)
     lambda_shift = best if lambda_shift == "auto" else float(lambda_shift)
     Phi_l, y_l = link_system(lambda_shift)
-    Phi_r, y_r = _rotor_system(f, _shift(f.tau, torque_shift), n, P, friction)
-    N = len(f.t)
-    # groups: link i, rotor i (2n); pass 1 unweighted, pass 2 weighted by 1/σ_group
-    Phi = np.concatenate([Phi_l, Phi_r], axis=1)                           # (N, 2n, P)
-    y = np.concatenate([y_l, y_r], axis=1)                                 # (N, 2n)
-    A = Phi.reshape(-1, P)
-    b = y.reshape(-1)
+    Phi_r, y_r = _rotor_system(f, torque_delay, n, P, friction)
+    # groups: link i (N rows each, the samples), rotor i (the periods): 2n; pass 1 unweighted,
+    # pass 2 weighted by 1/σ_group
+    blocks = [(Phi_l[:, i], y_l[:, i]) for i in range(n)] + [(Phi_r[:, i], y_r[:, i]) for i in range(n)]
+    A = np.concatenate([a for a, _ in blocks])
+    b = np.concatenate([y for _, y in blocks])
+    ends = np.cumsum([0] + [len(y) for _, y in blocks])
     x, _, _, _ = _solve(A, b)
-    r = (b - A @ x).reshape(N, 2 * n)
-    sig = np.sqrt(np.mean(r**2, axis=0))
-    floor = 1e-12 * max(float(np.sqrt(np.mean(y**2))), 1e-300)
-    w = 1.0 / np.maximum(sig, floor)
-    Aw = (Phi * w[None, :, None]).reshape(-1, P)
-    bw = (y * w[None, :]).reshape(-1)
+    r = b - A @ x
+    sig = np.array([np.sqrt(np.mean(r[ends[g]:ends[g + 1]] ** 2)) for g in range(2 * n)])
+    floor = 1e-12 * max(float(np.sqrt(np.mean(b**2))), 1e-300)
+    w = np.repeat(1.0 / np.maximum(sig, floor), np.diff(ends))
+    Aw = A * w[:, None]
+    bw = b * w
     x, cov1, _, _ = _solve(Aw, bw)
     rw = bw - Aw @ x
     s2 = float(rw @ rw) / max(len(bw) - P, 1)
@@ -526,14 +552,15 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
             big = np.abs(v) >= 0.5 * np.max(np.abs(v))
             weak += [nm for nm, bg in zip(names, big) if bg and nm not in weak]
         weak.sort(key=names.index)
-    r = (b - A @ x).reshape(N, 2 * n)
+    r = b - A @ x
     groups = [f"link {i + 1}" for i in range(n)] + [f"rotor {i + 1}" for i in range(n)]
     est = Estimate(names=names, units=_units(n, friction), values=x, std=std, condition=cond,
                    max_condition=float(max_condition), weak=weak, n=n, friction=friction,
-                   torque_shift=float(torque_shift), lambda_shift=float(lambda_shift),
-                   torque_shift_residuals=tau_res, lambda_shift_residuals=lam_res,
-                   residual_rms={g: float(np.sqrt(np.mean(r[:, j] ** 2))) for j, g in enumerate(groups)},
-                   samples=N, window=f.window, polyorder=f.polyorder, dt=f.dt,
+                   torque_delay=int(torque_delay), lambda_shift=float(lambda_shift),
+                   torque_delay_residuals=tau_res, lambda_shift_residuals=lam_res,
+                   residual_rms={g: float(np.sqrt(np.mean(r[ends[j]:ends[j + 1]] ** 2)))
+                                 for j, g in enumerate(groups)},
+                   samples=len(f.t), window=f.window, polyorder=f.polyorder, dt=f.dt,
                    seconds=time.perf_counter() - t_wall, source=rec.source,
                    joint_names=list(rec.description["joint_names"]))
     if check and weak:
@@ -546,15 +573,16 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
 
 # --------------------------------------------------------------------------- prediction
 def predict_torque(rec: Recording, est: Estimate) -> tuple[np.ndarray, np.ndarray]:
-    """(predicted, measured) torque of (3) on a recording, filtered and aligned as in the fit:
-    τ̂ = J_m q̈_m + K (q_m − q) [+ B q̇_m] against the recorded τ delayed by ``est.torque_shift``."""
+    """(predicted, measured) torque of (3) on a recording, per control period, filtered as in the
+    fit: τ̂ = J_m q̈_m + K (q_m − q) [+ B q̇_m] against the recorded τ of ``est.torque_delay``
+    periods before."""
     f = filter_signals(rec, est.window * est.dt, est.polyorder)
     if f.window != est.window:
         raise ParameterError(f"{rec.source}: sampled at {1 / f.dt:g} Hz, the estimate at {1 / est.dt:g} Hz")
-    tau_hat = est.rotor_inertia * f.qmdd + est.stiffness * (f.qm - f.q)
+    tau_hat = est.rotor_inertia * f.qmdd_period + est.stiffness * f.deflection_period
     if est.friction:
-        tau_hat = tau_hat + est.friction_coefficients * f.qmd
-    return tau_hat, _shift(f.tau, est.torque_shift)
+        tau_hat = tau_hat + est.friction_coefficients * f.qmd_period
+    return tau_hat, f.tau_by_delay[est.torque_delay]
 
 
 def torque_prediction_error(rec: Recording, est: Estimate) -> np.ndarray:
@@ -564,6 +592,15 @@ def torque_prediction_error(rec: Recording, est: Estimate) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- command line
+def _delay_arg(s: str):
+    if s == "auto":
+        return s
+    try:
+        return int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or a whole number of periods, got {s!r}") from None
+
+
 def _shift_arg(s: str):
     if s == "auto":
         return s
@@ -585,9 +622,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--polyorder", type=int, default=DEFAULT_POLYORDER,
                     help=f"Savitzky–Golay polynomial order (default {DEFAULT_POLYORDER})")
     ap.add_argument("--friction", action="store_true", help="also fit a viscous rotor friction b q̇_m in (3)")
-    ap.add_argument("--torque-shift", type=_shift_arg, default="auto",
-                    help="delay of the recorded torque in samples, or 'auto' (default: the smallest residual "
-                         "of 0, 0.5, …, 3)")
+    ap.add_argument("--torque-delay", type=_delay_arg, default="auto",
+                    help="periods between a state and the period its recorded command was applied over "
+                         "(0 lockstep, 1 a realtime plant), or 'auto' (default: the smallest residual of 0–3)")
     ap.add_argument("--lambda-shift", type=_shift_arg, default=0.0,
                     help="delay of the recorded λ in samples, or 'auto' (of −1 … 1); default 0: λ belongs "
                          "to its own state")
@@ -600,7 +637,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rec = load_recording(a.recording, a.config)
         est = identify(rec, window_s=a.window_s, polyorder=a.polyorder, friction=a.friction,
-                       torque_shift=a.torque_shift, lambda_shift=a.lambda_shift,
+                       torque_delay=a.torque_delay, lambda_shift=a.lambda_shift,
                        max_condition=a.max_condition, skip_s=a.skip_s)
     except PoorExcitation as e:
         print(e.estimate.table())

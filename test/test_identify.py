@@ -108,7 +108,7 @@ def test_recovers_the_plants_parameters(excitation):
     print("\n" + est.table())
     check_recovered(est, pv)
     assert est.condition < 100
-    assert est.torque_shift == 0.5           # the zero-order hold: half a sample (module docstring)
+    assert est.torque_delay == 0             # lockstep: τ_k acts over [t_k, t_k+1)
     assert min(est.lambda_shift_residuals, key=est.lambda_shift_residuals.get) == 0.0
 
 
@@ -131,7 +131,7 @@ def test_a_fitted_viscous_friction_is_near_zero_on_a_plant_without_it(excitation
 def test_a_command_delay_of_one_period_is_found():
     rec, pv = simulate(EXCITATION, 10.0, delay_periods=1)
     est = identify(rec)
-    assert est.torque_shift == 1.5
+    assert est.torque_delay == 1
     check_recovered(est, pv)
 
 
@@ -146,7 +146,7 @@ def test_the_identified_model_predicts_the_torque_of_a_held_out_run(excitation_n
     print(f"\nheld-out torque prediction: RMS error / RMS torque = {', '.join(f'{r:.2e}' for r in rel)}")
     tau_hat, tau = predict_torque(held, est)
     assert tau_hat.shape == tau.shape
-    assert np.all(rel < 0.01)
+    assert np.all(rel < 1e-3)
 
 
 # --------------------------------------------------------------------------- poor excitation
@@ -217,7 +217,7 @@ def test_command_line_writes_the_controllers_parameters(tmp_path):
     np.testing.assert_allclose(cv2["joint_stiffness"], pv["joint_stiffness"], rtol=0.05)
     np.testing.assert_allclose(cv2["rotor_inertia"], pv["rotor_inertia"], rtol=0.05)
     js = json.loads((tmp_path / "id.json").read_text())
-    assert js["condition_number"] < 100 and js["torque_shift_samples"] == 0.5
+    assert js["condition_number"] < 100 and js["torque_delay_periods"] == 0
     assert set(js["parameters"]) == {"m_1", "m_2", "k_1", "k_2", "J_m1", "J_m2"}
 
 
