@@ -54,16 +54,20 @@ window, and it leaves out the bias of noisy regressors, so read it as a lower bo
 **Excitation.** The condition number is that of the columns of φ, K and J_m (both blocks
 are torques, N·m, so unweighted) each multiplied by its estimate: what each parameter
 contributes to the torques. It is unit-free and does not reward a parameter whose column
-is merely uncorrelated with the others: a constant reference leaves J_m q̈_m at a tiny
-fraction of K (q_m − q) and gives ~5·10³ on a clean recording. Above ``max_condition``
-(default 100: a parameter contributing less than 1 % of the largest) the fit is refused
-(:class:`PoorExcitation`), naming the parameters in the weak directions (the right singular
-vectors of the singular values below 1/``max_condition`` of the largest). With the task
-family's sensor noise a constant reference still moves the rotors a little (the controller
-answers the noise): condition ≈ 170 and J_m 5 % low, which is why the limit is not 10³.
-config/excitation.yaml gives ≈ 28, the paper's task ≈ 70–80. The viscous friction, when
-fitted, is left out of this figure (its true value may be zero); its uncertainty says how
-well it is known.
+is merely uncorrelated with the others: a constant reference leaves J_m q̈_m a tiny fraction
+of K (q_m − q) (condition ≈ 5·10³ on a clean recording, ≈ 160 with the task family's sensor
+noise, which the controller answers and so moves the rotors a little). Above
+``max_condition`` (default 100: a parameter contributing less than 1 % of the largest) the
+fit is refused (:class:`PoorExcitation`), naming the parameters in the weak directions (the
+right singular vectors of the singular values below 1/``max_condition`` of the largest). On
+a simulated recording the weak parameters still come out right; what the limit guards
+against is any torque the model lacks. Measured with an unmodelled disturbance τ_d =
+0.2 sin(2πt) N·m on both joints (20 s, bench/bench_identify.py): config/excitation.yaml
+(condition 28) keeps J_m within 0.9 %, a constant reference (condition 4.6·10³) gets it 23–43 %
+off; with the task family's 2 N·m, 9 % against 300–1900 %. Masses and K stay within 3·10⁻⁵ in
+every case ((2) does not contain τ_d). The paper's task (config/tuned.yaml) gives ≈ 79. The
+viscous friction, when fitted, is left out of this figure (its true value may be zero); its
+uncertainty says how well it is known.
 
 Input: the run data of ``fjr-sim`` (``.npz``, :mod:`fjr_control.rundata`), whose metadata
 hold the robot description, or a recorder's bag (MCAP) together with the parameter file it
@@ -101,7 +105,7 @@ __all__ = ["Recording", "Estimate", "PoorExcitation", "load_recording", "read_ba
 DEFAULT_WINDOW_S = 0.05          # Savitzky–Golay window (s)
 DEFAULT_POLYORDER = 3            # Savitzky–Golay polynomial order
 DEFAULT_MAX_CONDITION = 100.0    # refuse fits where a parameter contributes < 1/100 of the largest (docstring)
-TORQUE_DELAYS = (0, 1, 2, 3)                         # command delays (periods) scanned
+TORQUE_DELAYS = tuple(round(0.1 * i, 1) for i in range(31))  # command delays scanned: 0, 0.1, …, 3 periods
 LAMBDA_SHIFTS = (-1.0, -0.5, 0.0, 0.5, 1.0)           # samples, scanned to confirm λ's alignment
 _DESCRIPTION = Schema("robot description", ROBOT_DESCRIPTION, [check_robot_description])
 _DESCRIPTION_NAMES = tuple(p.name for p in ROBOT_DESCRIPTION)
@@ -138,7 +142,12 @@ def read_bag_run_data(path: str | Path, config: str | Path) -> RunData:
 
     The one place that reads bags: it calls the bag reader of :mod:`fjr_control.demo`
     (``BagData``, ``build_run_data``), which needs the ``mcap``/``mcap_ros2`` packages and the
-    ROS part of fjr (not in a pip install of the core)."""
+    ROS part of fjr (not in a pip install of the core). Its ``tau`` is the controller's answer to
+    each state; where every state's ``joint_states`` carries the rotor joints' ``effort`` (the
+    torque in force at the end of the period that ended at that state: docs/interfaces.md), the
+    torque of period k is taken from state k + 1 instead — what the plant applied, safe torques
+    after a missed answer included — and the last state, whose period was not recorded, is
+    dropped."""
     try:
         from .demo import BagData, build_run_data
         from .sim import load_config
@@ -147,11 +156,26 @@ def read_bag_run_data(path: str | Path, config: str | Path) -> RunData:
                              f"packages: {e}") from None
     pv, cv = load_config(config)
     try:
-        rd, _notes = build_run_data(BagData(Path(path)), pv, cv, "ros2")
+        bag = BagData(Path(path))
+        rd, _notes = build_run_data(bag, pv, cv, "ros2")
     except ImportError as e:
         raise ParameterError(f"{path}: reading a bag needs the mcap and mcap_ros2 packages: {e}") from None
     except (OSError, ValueError, KeyError) as e:
         raise ParameterError(f"{path}: cannot read the bag: {e}") from None
+    if rd.size < 2 or not bag.state:
+        raise ParameterError(f"{path}: the bag holds {rd.size} answered states")
+    stamps = [s for s in sorted(bag.js) if s >= min(bag.state)]       # build_run_data's rows
+    rotors = list(pv["rotor_joint_names"])
+    applied = []
+    for s in stamps[1:rd.size]:
+        eff = dict(zip(bag.js[s].name, bag.js[s].effort))
+        if len(stamps) != rd.size or not all(r in eff for r in rotors):
+            rd.meta["torque"] = "commanded (joint_states carry no rotor effort)"
+            return rd
+        applied.append([eff[r] for r in rotors])
+    rd.size -= 1
+    rd.arrays["tau"][:rd.size] = applied
+    rd.meta["torque"] = "applied (rotor effort of the next state's joint_states)"
     return rd
 
 
@@ -225,7 +249,7 @@ class Filtered:
     """Filtered signals, edges dropped. Link block at the samples t_k: q, q̇, q̈ (Savitzky–Golay
     derivative of q̇), q_m, λ. Rotor block over the control periods [t_k, t_{k+1}) (index k, the
     first ``TORQUE_DELAYS[-1]`` periods dropped): the exact period means of q̈_m, (q_m − q) and
-    q̇_m, and the held τ_{k−D} for each command delay D in ``tau_by_delay``."""
+    q̇_m; :meth:`tau_delayed` the recorded torque delayed by D periods."""
 
     t: np.ndarray
     q: np.ndarray
@@ -237,10 +261,19 @@ class Filtered:
     qmdd_period: np.ndarray
     deflection_period: np.ndarray
     qmd_period: np.ndarray
-    tau_by_delay: dict
+    tau_all: np.ndarray    # the filtered torque of every period
+    first_period: int      # index in tau_all of the first period kept
     window: int            # samples
     polyorder: int
     dt: float
+
+    def tau_delayed(self, D: float) -> np.ndarray:
+        """τ_{k−D} at the kept periods; a fractional D mixes two periods linearly: the mean torque
+        of a period in which the command changes a fraction D of the way in."""
+        i, frac = int(np.floor(D)), D - np.floor(D)
+        k = np.arange(self.first_period, self.first_period + len(self.t_period))
+        out = self.tau_all[k - i]
+        return out if frac == 0 else (1 - frac) * out + frac * self.tau_all[k - i - 1]
 
 
 def _window_samples(window_s: float, dt: float, polyorder: int) -> int:
@@ -277,8 +310,7 @@ def filter_signals(rec: Recording, window_s: float = DEFAULT_WINDOW_S,
     # rotor block, per control period k: (3) integrated over [t_k, t_{k+1}) and divided by dt is
     # exact under the zero-order hold: J_m (q̇_m,k+1 − q̇_m,k)/dt + K mean(q_m − q) [+ B mean(q̇_m)]
     # = τ_{k−D}; the means of the smooth q_m − q and q̇_m by the trapezoid rule (error O(dt²)).
-    D = TORQUE_DELAYS[-1]
-    per = slice(h + D, len(t) - 1 - h)
+    per = slice(h + int(np.ceil(TORQUE_DELAYS[-1])), len(t) - 1 - h)
     d = rec.qm - rec.q
     tau = sg(rec.tau[:-1], trim=slice(None))
     return Filtered(t=t[h:len(t) - h], q=sg(rec.q), qd=sg(rec.qd), qdd=sg(rec.qd, 1), qm=sg(rec.qm),
@@ -286,7 +318,7 @@ def filter_signals(rec: Recording, window_s: float = DEFAULT_WINDOW_S,
                     qmdd_period=sg(np.diff(rec.qmd, axis=0) / dt, trim=per),
                     deflection_period=sg(0.5 * (d[:-1] + d[1:]), trim=per),
                     qmd_period=sg(0.5 * (rec.qmd[:-1] + rec.qmd[1:]), trim=per),
-                    tau_by_delay={k: tau[per.start - k:per.stop - k] for k in TORQUE_DELAYS},
+                    tau_all=tau, first_period=per.start,
                     window=w, polyorder=polyorder, dt=dt)
 
 
@@ -349,7 +381,7 @@ def _link_system(Y: np.ndarray, A: np.ndarray, f: Filtered, lam: np.ndarray, P: 
     return Phi, np.einsum("kji,kj->ki", A, lam)
 
 
-def _rotor_system(f: Filtered, delay: int, n: int, P: int, friction: bool):
+def _rotor_system(f: Filtered, delay: float, n: int, P: int, friction: bool):
     """(Φ, y) of eq. (3) per control period, the torque of ``delay`` periods before."""
     N = len(f.t_period)
     Phi = np.zeros((N, n, P))
@@ -358,7 +390,7 @@ def _rotor_system(f: Filtered, delay: int, n: int, P: int, friction: bool):
         Phi[:, i, 2 * n + i] = f.qmdd_period[:, i]
         if friction:
             Phi[:, i, 3 * n + i] = f.qmd_period[:, i]
-    return Phi, f.tau_by_delay[delay]
+    return Phi, f.tau_delayed(delay)
 
 
 def _rms_residual(Phi: np.ndarray, y: np.ndarray) -> float:
@@ -389,7 +421,7 @@ class Estimate:
     weak: list[str]                       # parameters in the weak directions (empty when well conditioned)
     n: int
     friction: bool
-    torque_delay: int                     # command delay, control periods
+    torque_delay: float                   # command delay, control periods
     lambda_shift: float                   # samples
     torque_delay_residuals: dict          # delay → RMS residual of (3) (N·m)
     lambda_shift_residuals: dict          # shift → RMS residual of (2) (N·m)
@@ -430,8 +462,10 @@ class Estimate:
         rows.append(f"condition number {self.condition:.3g} (limit {self.max_condition:.3g}); "
                     f"{self.samples} samples at {1 / self.dt:g} Hz, Savitzky–Golay {self.window} samples "
                     f"order {self.polyorder}")
-        rows.append(f"command delay {self.torque_delay} periods (residual of (3) by delay: "
-                    + ", ".join(f"{s:g}: {r:.3g}" for s, r in self.torque_delay_residuals.items()) + " N·m)")
+        res = self.torque_delay_residuals
+        shown = {d: r for d, r in res.items() if d == int(d) or d == self.torque_delay}
+        rows.append(f"command delay {self.torque_delay:g} periods (residual of (3) by delay: "
+                    + ", ".join(f"{s:g}: {r:.3g}" for s, r in shown.items()) + " N·m)")
         rows.append(f"λ delay {self.lambda_shift:g} samples (residual of (2) by delay: "
                     + ", ".join(f"{s:g}: {r:.3g}" for s, r in self.lambda_shift_residuals.items()) + " N·m)")
         rows.append("RMS residual: " + ", ".join(f"{k} {v:.3g} N·m" for k, v in self.residual_rms.items())
@@ -508,9 +542,9 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
     # alignment: the delay of the recorded torque (ZOH, command delay) and of λ, by residual
     best, tau_res = _scan(TORQUE_DELAYS, lambda D: _rotor_system(f, D, n, P, friction))
     if torque_delay == "auto":
-        torque_delay = int(best)
-    elif torque_delay not in TORQUE_DELAYS:
-        raise ParameterError(f"torque delay {torque_delay!r}: expected 'auto' or one of {TORQUE_DELAYS} periods")
+        torque_delay = best
+    elif not 0 <= float(torque_delay) <= TORQUE_DELAYS[-1]:
+        raise ParameterError(f"torque delay {torque_delay!r}: expected 'auto' or 0 … {TORQUE_DELAYS[-1]:g} periods")
     Y, A_rows = reg.rows(f.q, f.qd, f.qdd)
 
     def link_system(s):
@@ -556,7 +590,7 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
     groups = [f"link {i + 1}" for i in range(n)] + [f"rotor {i + 1}" for i in range(n)]
     est = Estimate(names=names, units=_units(n, friction), values=x, std=std, condition=cond,
                    max_condition=float(max_condition), weak=weak, n=n, friction=friction,
-                   torque_delay=int(torque_delay), lambda_shift=float(lambda_shift),
+                   torque_delay=float(torque_delay), lambda_shift=float(lambda_shift),
                    torque_delay_residuals=tau_res, lambda_shift_residuals=lam_res,
                    residual_rms={g: float(np.sqrt(np.mean(r[ends[j]:ends[j + 1]] ** 2)))
                                  for j, g in enumerate(groups)},
@@ -582,7 +616,7 @@ def predict_torque(rec: Recording, est: Estimate) -> tuple[np.ndarray, np.ndarra
     tau_hat = est.rotor_inertia * f.qmdd_period + est.stiffness * f.deflection_period
     if est.friction:
         tau_hat = tau_hat + est.friction_coefficients * f.qmd_period
-    return tau_hat, f.tau_by_delay[est.torque_delay]
+    return tau_hat, f.tau_delayed(est.torque_delay)
 
 
 def torque_prediction_error(rec: Recording, est: Estimate) -> np.ndarray:
@@ -596,9 +630,9 @@ def _delay_arg(s: str):
     if s == "auto":
         return s
     try:
-        return int(s)
+        return float(s)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'auto' or a whole number of periods, got {s!r}") from None
+        raise argparse.ArgumentTypeError(f"expected 'auto' or a number of periods, got {s!r}") from None
 
 
 def _shift_arg(s: str):
