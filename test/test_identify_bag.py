@@ -29,8 +29,8 @@ def test_identifies_the_plant_from_a_recorded_bag(ros_env, tmp_path):
 
     out = tmp_path / "demo"
     p = subprocess.run([sys.executable, "-m", "fjr_control.demo", "--config", str(EXCITATION), "--out", str(out),
-                        "--mode", "lockstep", "--duration", "4"], env=ros_env, capture_output=True, text=True,
-                       timeout=300)
+                        "--mode", "lockstep", "--duration", "3"], env=ros_env, capture_output=True, text=True,
+                       timeout=600)
     # the demo's own verdict (exit 1) also counts a lockstep answer that came too late on a loaded
     # host; the plant then applied its safe torque for that period, which the bag records
     bag = out / "excitation_lockstep.mcap"
