@@ -4,7 +4,8 @@
 
 * **Time**: a 60 s recording of config/excitation.yaml at 1 kHz (fjr-sim's sampled loop, saved
   and read back as ``.npz``), from reading the file to the estimates, as ``fjr-identify`` does
-  (``load_recording`` + ``identify``); clean and with the task family's sensor noise.
+  (``load_recording`` + ``identify``), wall and CPU time of this process (the CPU time is the
+  figure to read on a shared host); clean and with the task family's sensor noise.
 * **Accuracy**: the estimates against the plant's truths, and the torque predicted on a held-out
   run (the paper's task, config/tuned.yaml, 10 s, its own noise): RMS error / RMS torque.
 * **Uncertainty**: the reported standard uncertainty against the scatter of the estimates over
@@ -70,23 +71,24 @@ def timed_60s(noise, tmp):
         rd.arrays["lam"][:] = rec0.lam
     path = Path(tmp) / f"exc_{'noise' if noise else 'clean'}.npz"
     rd.save(path)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = load_recording(path)
     est = identify(rec)
-    wall = time.perf_counter() - t0
-    return est, pv, wall
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return est, pv, wall, cpu
 
 
 def main():
     out = {"truths": None, "runs_60s": {}, "held_out": {}, "seeds": {}, "conditioning": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for label, noise in (("clean", None), ("noise", NOISE)):
-            est, pv, wall = timed_60s(noise, tmp)
+            est, pv, wall, cpu = timed_60s(noise, tmp)
             out["truths"] = truths(pv)
-            out["runs_60s"][label] = {"identify_wall_s": wall, "identify_inside_s": est.seconds,
+            out["runs_60s"][label] = {"identify_wall_s": wall, "identify_cpu_s": cpu, "identify_inside_s": est.seconds,
                                       "samples": est.samples, "estimate": est.to_dict(),
                                       "relative_error": errors(est, pv)}
-            print(f"60 s {label}: identified in {wall:.2f} s (file to estimates), condition {est.condition:.3g}")
+            print(f"60 s {label}: identified in {wall:.2f} s wall, {cpu:.2f} s CPU (file to estimates), "
+                  f"condition {est.condition:.3g}")
             print(est.table())
             if label == "noise":
                 fit = est

@@ -5,9 +5,10 @@
 #   fjr-sim config/excitation.yaml --mode sampled --duration 60 --out out     # or the ROS loop
 #   fjr-identify out/excitation_sampled.npz --out out/identified.yaml
 #
-# Condition number of the fit (fjr-identify, contribution-scaled regressor): 28 on 20 s of this
-# file, against 70–80 for the paper's task (config/tuned.yaml) and ~5e3 for a constant reference;
-# fjr-identify refuses above 100. Each reference is one sine (the parameterization of
+# Condition number of the fit (fjr-identify: the largest over the smallest contribution of a
+# parameter to the torques): 28 on 20 s of this file, 35 on 60 s, against 79 for the paper's task
+# (config/tuned.yaml) and 5.6e3 for a constant reference; fjr-identify refuses above 100
+# (bench/results/identify.json). Each reference is one sine (the parameterization of
 # reference.py): the shoulder's and the force's at different frequencies were enough, so the
 # reference parameterization was not extended to sums of sines.
 /**/plant:

@@ -393,17 +393,17 @@ def _rotor_system(f: Filtered, delay: float, n: int, P: int, friction: bool):
     return Phi, f.tau_delayed(delay)
 
 
-def _rms_residual(Phi: np.ndarray, y: np.ndarray) -> float:
-    """RMS residual of the least-squares fit of the columns of Phi that are not all zero."""
-    A = Phi.reshape(-1, Phi.shape[-1])
-    A = A[:, np.any(A != 0, axis=0)]
-    b = y.reshape(-1)
-    x, *_ = np.linalg.lstsq(A, b, rcond=None)
-    return float(np.sqrt(np.mean((b - A @ x) ** 2)))
-
-
 def _scan(shifts, make_system) -> tuple[float, dict]:
-    res = {float(s): _rms_residual(*make_system(s)) for s in shifts}
+    """RMS residual of the least-squares fit of y(s) on Φ for every shift s; (best s, residuals).
+
+    Φ does not depend on s (only the shifted signal on the right does), so one QR serves all."""
+    Phi, _ = make_system(shifts[0])
+    A = Phi.reshape(-1, Phi.shape[-1])
+    Q, _ = np.linalg.qr(A[:, np.any(A != 0, axis=0)])
+    res = {}
+    for s in shifts:
+        b = make_system(s)[1].reshape(-1)
+        res[float(s)] = float(np.sqrt(np.mean((b - Q @ (Q.T @ b)) ** 2)))
     return min(res, key=res.get), res
 
 
