@@ -137,7 +137,8 @@ def main():
               f"max relative error {max(abs(x) for v in errors(est, pv).values() for x in v):.2e}")
     out["unmodelled_disturbance"] = {}
     for amp in (0.2, 2.0):
-        for name, cfg, over in (("excitation", EXC, {}), ("constant_reference", ROOT / "config" / "tuned.yaml", CONSTANT)):
+        for name, cfg, over in (("excitation", EXC, {}),
+                                ("constant_reference", ROOT / "config" / "tuned.yaml", CONSTANT)):
             o = {"plant": {**over.get("plant", {}), "disturbance.amplitude": [amp, amp],
                            "disturbance.frequency_hz": [1.0, 1.0]}, "controller": over.get("controller", {})}
             rd, pv = simulate(cfg, 20.0, o)

@@ -82,6 +82,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -304,16 +305,18 @@ def filter_signals(rec: Recording, window_s: float = DEFAULT_WINDOW_S,
         raise ParameterError(f"{rec.source}: {len(t)} samples is too short for a {w}-sample window "
                              f"(needs ≥ {4 * w})")
 
-    def sg(x, deriv=0, trim=slice(h, len(t) - h)):
+    samples = slice(h, len(t) - h)
+
+    def sg(x, deriv=0, trim=samples):
         return savgol_filter(x, w, polyorder, deriv=deriv, delta=dt, axis=0)[trim]
 
     # rotor block, per control period k: (3) integrated over [t_k, t_{k+1}) and divided by dt is
     # exact under the zero-order hold: J_m (q̇_m,k+1 − q̇_m,k)/dt + K mean(q_m − q) [+ B mean(q̇_m)]
     # = τ_{k−D}; the means of the smooth q_m − q and q̇_m by the trapezoid rule (error O(dt²)).
-    per = slice(h + int(np.ceil(TORQUE_DELAYS[-1])), len(t) - 1 - h)
+    per = slice(h + math.ceil(TORQUE_DELAYS[-1]), len(t) - 1 - h)
     d = rec.qm - rec.q
     tau = sg(rec.tau[:-1], trim=slice(None))
-    return Filtered(t=t[h:len(t) - h], q=sg(rec.q), qd=sg(rec.qd), qdd=sg(rec.qd, 1), qm=sg(rec.qm),
+    return Filtered(t=t[samples], q=sg(rec.q), qd=sg(rec.qd), qdd=sg(rec.qd, 1), qm=sg(rec.qm),
                     lam=sg(rec.lam), t_period=0.5 * (t[:-1] + t[1:])[per],
                     qmdd_period=sg(np.diff(rec.qmd, axis=0) / dt, trim=per),
                     deflection_period=sg(0.5 * (d[:-1] + d[1:]), trim=per),
@@ -332,7 +335,7 @@ def _shift(x: np.ndarray, s: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------- regressor
 class Regressor:
-    """The rows of (2) and (3) from the model's own symbolic expressions.
+    """The model's parts of (2), from its own symbolic expressions.
 
     ``Y`` is :meth:`FlexibleJointRobot.Y` at ``v = q̇``; ``A`` the constraint Jacobian. Both
     depend only on the robot description (lengths, gravity, surface), never on the masses,
@@ -600,8 +603,9 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
     if check and weak:
         raise PoorExcitation(
             f"{rec.source or 'recording'}: the recording does not excite {', '.join(weak)}: condition number "
-            f"{cond:.3g} > {max_condition:.3g} (each parameter's contribution to the torques). Record a trajectory that moves "
-            "every joint and varies the force (config/excitation.yaml), or raise --max-condition.", est)
+            f"{cond:.3g} > {max_condition:.3g} (each parameter's contribution to the torques). Record a "
+            "trajectory that moves every joint and varies the force (config/excitation.yaml), or raise "
+            "--max-condition.", est)
     return est
 
 
