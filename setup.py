@@ -4,7 +4,7 @@
 
 The ROS 2 package (nodes, messages) is built with colcon from package.xml and
 CMakeLists.txt; this file is for people who only want the model, the simulator,
-the law and the offline tools (fjr-sim, fjr-figures). test/test_build.py installs it
+the law and the offline tools (fjr-sim, fjr-figures, fjr-identify). test/test_build.py installs it
 into a folder and checks that exactly this is there.
 """
 

@@ -44,6 +44,11 @@ it from q, q̇, q_m at t_k), so it is used unshifted; a scan of λ delayed by �
 (interpolated) is reported to confirm it (it picks 0 on clean recordings;
 ``lambda_shift="auto"`` uses its pick).
 
+**Gaps.** A recording with missed or skipped states (a realtime plant's late ticks, a
+recorder that lost messages) is cut at every step off the median period; each gap-free
+piece of at least four filter windows is filtered on its own, and the fit uses the rows of
+all of them (:func:`uniform_segments`).
+
 **Fit.** Weighted linear least squares in two passes: ordinary least squares, then each
 of the 2n equation groups (link i, rotor i) weighted by the inverse of its residual standard
 deviation, and solved again (the two blocks have different units and noise). The
@@ -100,8 +105,8 @@ from fjr_plant.model import FlexibleJointRobot
 from .rundata import RunData
 
 __all__ = ["Recording", "Estimate", "PoorExcitation", "load_recording", "read_bag_run_data",
-           "recording_from_run_data", "Regressor", "filter_signals", "identify", "predict_torque",
-           "torque_prediction_error", "main", "DEFAULT_WINDOW_S", "DEFAULT_POLYORDER", "DEFAULT_MAX_CONDITION"]
+           "recording_from_run_data", "Regressor", "uniform_segments", "filter_signals", "identify",
+           "predict_torque", "torque_prediction_error", "main", "DEFAULT_WINDOW_S", "DEFAULT_POLYORDER", "DEFAULT_MAX_CONDITION"]
 
 DEFAULT_WINDOW_S = 0.05          # Savitzky–Golay window (s)
 DEFAULT_POLYORDER = 3            # Savitzky–Golay polynomial order
@@ -285,6 +290,34 @@ def _window_samples(window_s: float, dt: float, polyorder: int) -> int:
     return w
 
 
+def uniform_segments(rec: Recording, window_s: float = DEFAULT_WINDOW_S,
+                     polyorder: int = DEFAULT_POLYORDER) -> list[Recording]:
+    """The recording cut at its gaps (a sample step off the median period by more than 0.1 %:
+    missed or skipped states), keeping the pieces long enough for the filter (4 windows).
+
+    Each piece is filtered on its own and the fit uses the rows of all; a recording with no
+    piece long enough is refused, naming its largest gap."""
+    t = rec.t
+    if len(t) < 3:
+        raise ParameterError(f"{rec.source}: the recording has {len(t)} samples")
+    dts = np.diff(t)
+    dt = float(np.median(dts))
+    if not dt > 0:
+        raise ParameterError(f"{rec.source}: time does not increase (median step {dt:g} s)")
+    w = _window_samples(window_s, dt, polyorder)
+    cuts = np.flatnonzero(np.abs(dts - dt) > 1e-3 * dt) + 1
+    names = ("t", "q", "qd", "qm", "qmd", "lam", "tau")
+    pieces = [Recording(*(getattr(rec, k)[a:b] for k in names), description=rec.description, source=rec.source)
+              for a, b in zip([0, *cuts], [*cuts, len(t)]) if b - a >= 4 * w]
+    if not pieces:
+        k = int(np.argmax(np.abs(dts - dt)))
+        gap = (f"; largest step {dts[k]:.6g} s at t = {t[k]:.6g} s against the median {dt:.6g} s"
+               if len(cuts) else "")
+        raise ParameterError(f"{rec.source}: no gap-free piece of at least {4 * w} samples (4 filter "
+                             f"windows of {w}) in {len(t)} samples{gap}")
+    return pieces
+
+
 def filter_signals(rec: Recording, window_s: float = DEFAULT_WINDOW_S,
                    polyorder: int = DEFAULT_POLYORDER) -> Filtered:
     """Every signal through the same Savitzky–Golay filter; q̈, q̈_m its derivative of q̇, q̇_m."""
@@ -419,7 +452,7 @@ class Estimate:
     units: list[str]
     values: np.ndarray
     std: np.ndarray                       # standard uncertainty
-    condition: float                      # of the column-scaled weighted regressor
+    condition: float                      # largest over smallest parameter contribution (module docstring)
     max_condition: float
     weak: list[str]                       # parameters in the weak directions (empty when well conditioned)
     n: int
@@ -429,11 +462,14 @@ class Estimate:
     torque_delay_residuals: dict          # delay → RMS residual of (3) (N·m)
     lambda_shift_residuals: dict          # shift → RMS residual of (2) (N·m)
     residual_rms: dict                    # "link i" / "rotor i" → RMS residual (N·m)
+    residual_relative: dict               # the same over the RMS of that equation's right side
     samples: int
-    window: int
+    segments: int                         # uniformly sampled pieces of the recording used
+    window: int                           # filter window, samples
     polyorder: int
     dt: float
     seconds: float                        # wall time of the identification
+    cpu_seconds: float                    # its CPU time (the figure to read on a shared host)
     source: str = ""
     joint_names: list = field(default_factory=list)
 
@@ -462,8 +498,9 @@ class Estimate:
             rel = f"{abs(s / v):8.2%}" if v != 0 else f"{'—':>8}"
             mark = "  ← weakly excited" if name in self.weak else ""
             rows.append(f"{name:<10} {v:>12.6g} {s:>11.3g} {rel}  {u}{mark}")
+        pieces = f" in {self.segments} gap-free pieces" if self.segments > 1 else ""
         rows.append(f"condition number {self.condition:.3g} (limit {self.max_condition:.3g}); "
-                    f"{self.samples} samples at {1 / self.dt:g} Hz, Savitzky–Golay {self.window} samples "
+                    f"{self.samples} samples at {1 / self.dt:g} Hz{pieces}, Savitzky–Golay {self.window} samples "
                     f"order {self.polyorder}")
         res = self.torque_delay_residuals
         shown = {d: r for d, r in res.items() if d == int(d) or d == self.torque_delay}
@@ -471,8 +508,9 @@ class Estimate:
                     + ", ".join(f"{s:g}: {r:.3g}" for s, r in shown.items()) + " N·m)")
         rows.append(f"λ delay {self.lambda_shift:g} samples (residual of (2) by delay: "
                     + ", ".join(f"{s:g}: {r:.3g}" for s, r in self.lambda_shift_residuals.items()) + " N·m)")
-        rows.append("RMS residual: " + ", ".join(f"{k} {v:.3g} N·m" for k, v in self.residual_rms.items())
-                    + f"; identified in {self.seconds:.2f} s")
+        rows.append("RMS residual: " + ", ".join(f"{k} {v:.3g} N·m ({self.residual_relative[k]:.2g} of its side)"
+                                                 for k, v in self.residual_rms.items())
+                    + f"; identified in {self.seconds:.2f} s ({self.cpu_seconds:.2f} s CPU)")
         return "\n".join(rows)
 
     def to_dict(self) -> dict:
@@ -488,8 +526,10 @@ class Estimate:
             "lambda_shift_samples": self.lambda_shift,
             "torque_delay_residuals_Nm": {str(k): v for k, v in self.torque_delay_residuals.items()},
             "lambda_shift_residuals_Nm": {str(k): v for k, v in self.lambda_shift_residuals.items()},
-            "residual_rms_Nm": self.residual_rms, "samples": self.samples, "window_samples": self.window,
-            "polyorder": self.polyorder, "sample_period_s": self.dt, "identify_time_s": self.seconds}
+            "residual_rms_Nm": self.residual_rms, "residual_relative": self.residual_relative,
+            "samples": self.samples, "segments": self.segments, "window_samples": self.window,
+            "polyorder": self.polyorder, "sample_period_s": self.dt, "identify_time_s": self.seconds,
+            "identify_cpu_s": self.cpu_seconds}
 
     def yaml(self) -> str:
         """A ROS 2 parameter file with the controller's estimates (give it after the main file)."""
@@ -533,30 +573,36 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
     ``skip_s`` drops the first seconds (a start transient the model does not hold, e.g. a
     safe torque). Raises :class:`PoorExcitation` when the condition number exceeds
     ``max_condition`` (unless ``check`` is false)."""
-    t_wall = time.perf_counter()
+    t_wall, t_cpu = time.perf_counter(), time.process_time()
     if skip_s > 0:
         keep = rec.t >= rec.t[0] + skip_s
         rec = Recording(*(getattr(rec, k)[keep] for k in ("t", "q", "qd", "qm", "qmd", "lam", "tau")),
                         description=rec.description, source=rec.source)
-    f = filter_signals(rec, window_s, polyorder)
+    fs = [filter_signals(seg, window_s, polyorder) for seg in uniform_segments(rec, window_s, polyorder)]
     reg = Regressor(rec.description)
     n = reg.n
     P = 4 * n if friction else 3 * n
+
+    def rotor_system(D):
+        parts = [_rotor_system(f, D, n, P, friction) for f in fs]
+        return np.concatenate([a for a, _ in parts]), np.concatenate([y for _, y in parts])
+
     # alignment: the delay of the recorded torque (ZOH, command delay) and of λ, by residual
-    best, tau_res = _scan(TORQUE_DELAYS, lambda D: _rotor_system(f, D, n, P, friction))
+    best, tau_res = _scan(TORQUE_DELAYS, rotor_system)
     if torque_delay == "auto":
         torque_delay = best
     elif not 0 <= float(torque_delay) <= TORQUE_DELAYS[-1]:
         raise ParameterError(f"torque delay {torque_delay!r}: expected 'auto' or 0 … {TORQUE_DELAYS[-1]:g} periods")
-    Y, A_rows = reg.rows(f.q, f.qd, f.qdd)
+    rows = [reg.rows(f.q, f.qd, f.qdd) for f in fs]
 
     def link_system(s):
-        return _link_system(Y, A_rows, f, _shift(f.lam, s), P)
+        parts = [_link_system(Y, A_rows, f, _shift(f.lam, s), P) for (Y, A_rows), f in zip(rows, fs)]
+        return np.concatenate([a for a, _ in parts]), np.concatenate([y for _, y in parts])
 
     best, lam_res = _scan(LAMBDA_SHIFTS, link_system)
     lambda_shift = best if lambda_shift == "auto" else float(lambda_shift)
     Phi_l, y_l = link_system(lambda_shift)
-    Phi_r, y_r = _rotor_system(f, torque_delay, n, P, friction)
+    Phi_r, y_r = rotor_system(torque_delay)
     # groups: link i (N rows each, the samples), rotor i (the periods): 2n; pass 1 unweighted,
     # pass 2 weighted by 1/σ_group
     blocks = [(Phi_l[:, i], y_l[:, i]) for i in range(n)] + [(Phi_r[:, i], y_r[:, i]) for i in range(n)]
@@ -597,8 +643,12 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
                    torque_delay_residuals=tau_res, lambda_shift_residuals=lam_res,
                    residual_rms={g: float(np.sqrt(np.mean(r[ends[j]:ends[j + 1]] ** 2)))
                                  for j, g in enumerate(groups)},
-                   samples=len(f.t), window=f.window, polyorder=f.polyorder, dt=f.dt,
-                   seconds=time.perf_counter() - t_wall, source=rec.source,
+                   residual_relative={g: float(np.sqrt(np.mean(r[ends[j]:ends[j + 1]] ** 2)
+                                                       / max(np.mean(b[ends[j]:ends[j + 1]] ** 2), 1e-300)))
+                                      for j, g in enumerate(groups)},
+                   samples=sum(len(f.t) for f in fs), segments=len(fs), window=fs[0].window,
+                   polyorder=polyorder, dt=fs[0].dt,
+                   seconds=time.perf_counter() - t_wall, cpu_seconds=time.process_time() - t_cpu, source=rec.source,
                    joint_names=list(rec.description["joint_names"]))
     if check and weak:
         raise PoorExcitation(
@@ -613,14 +663,18 @@ def identify(rec: Recording, *, window_s: float = DEFAULT_WINDOW_S, polyorder: i
 def predict_torque(rec: Recording, est: Estimate) -> tuple[np.ndarray, np.ndarray]:
     """(predicted, measured) torque of (3) on a recording, per control period, filtered as in the
     fit: τ̂ = J_m q̈_m + K (q_m − q) [+ B q̇_m] against the recorded τ of ``est.torque_delay``
-    periods before."""
-    f = filter_signals(rec, est.window * est.dt, est.polyorder)
-    if f.window != est.window:
-        raise ParameterError(f"{rec.source}: sampled at {1 / f.dt:g} Hz, the estimate at {1 / est.dt:g} Hz")
-    tau_hat = est.rotor_inertia * f.qmdd_period + est.stiffness * f.deflection_period
-    if est.friction:
-        tau_hat = tau_hat + est.friction_coefficients * f.qmd_period
-    return tau_hat, f.tau_delayed(est.torque_delay)
+    periods before (the gap-free pieces one after the other)."""
+    hat, meas = [], []
+    for seg in uniform_segments(rec, est.window * est.dt, est.polyorder):
+        f = filter_signals(seg, est.window * est.dt, est.polyorder)
+        if f.window != est.window:
+            raise ParameterError(f"{rec.source}: sampled at {1 / f.dt:g} Hz, the estimate at {1 / est.dt:g} Hz")
+        tau_hat = est.rotor_inertia * f.qmdd_period + est.stiffness * f.deflection_period
+        if est.friction:
+            tau_hat = tau_hat + est.friction_coefficients * f.qmd_period
+        hat.append(tau_hat)
+        meas.append(f.tau_delayed(est.torque_delay))
+    return np.concatenate(hat), np.concatenate(meas)
 
 
 def torque_prediction_error(rec: Recording, est: Estimate) -> np.ndarray:

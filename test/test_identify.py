@@ -20,8 +20,8 @@ import pytest
 
 from fjr_common.params import ParameterError, load_yaml_section
 from fjr_control.controller_config import CONTROLLER_SCHEMA
-from fjr_control.identify import (PoorExcitation, Regressor, identify, load_recording, predict_torque,
-                                  recording_from_run_data, torque_prediction_error)
+from fjr_control.identify import (PoorExcitation, Regressor, filter_signals, identify, load_recording,
+                                  predict_torque, recording_from_run_data, torque_prediction_error)
 from fjr_control.sim import load_config, run_sampled
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -166,16 +166,32 @@ def test_a_constant_reference_is_refused_naming_the_rotor_inertias(noisy):
 
 
 # --------------------------------------------------------------------------- input checks
+def _without(rec, rows):
+    return dataclasses.replace(rec, **{k: np.delete(getattr(rec, k), rows, axis=0)
+                                       for k in ("t", "q", "qd", "qm", "qmd", "lam", "tau")})
+
+
+def test_a_recording_with_gaps_is_identified_from_its_gap_free_pieces(excitation):
+    """States missed or skipped (a realtime plant's late ticks, a recorder that lost messages): the
+    pieces between the gaps are filtered on their own; one too short for the filter is left out."""
+    rec, pv = excitation
+    holed = _without(rec, [5000, 5100, 12000])           # pieces of 5000, 99 (too short), 6899, 8000
+    est = identify(holed)
+    assert est.segments == 3 and est.torque_delay == 0
+    check_recovered(est, pv)
+    whole = identify(rec)
+    assert est.samples < whole.samples
+
+
 def test_bad_recordings_get_a_clear_error(excitation, tmp_path):
     rec, _ = excitation
-    gap = dataclasses.replace(rec, t=np.concatenate([rec.t[:100], rec.t[101:] + 0.0]),
-                              **{k: np.delete(getattr(rec, k), 100, axis=0)
-                                 for k in ("q", "qd", "qm", "qmd", "lam", "tau")})
-    with pytest.raises(ParameterError, match="not uniformly sampled"):
-        identify(gap)
     short = dataclasses.replace(rec, **{k: getattr(rec, k)[:150] for k in ("t", "q", "qd", "qm", "qmd", "lam", "tau")})
-    with pytest.raises(ParameterError, match="too short"):
+    with pytest.raises(ParameterError, match="no gap-free piece of at least 204 samples"):
         identify(short)
+    with pytest.raises(ParameterError, match="largest step 0.002 s at t = "):
+        identify(_without(rec, list(range(100, len(rec.t), 101))))
+    with pytest.raises(ParameterError, match="not uniformly sampled"):
+        filter_signals(_without(rec, [100]))
     with pytest.raises(ParameterError, match="no such file"):
         load_recording(tmp_path / "missing.npz")
     (tmp_path / "x.csv").write_text("1,2\n")
