@@ -19,8 +19,10 @@ controller parameter: reported only). A disturbance τ_d of (3) is not modelled.
 
 **Derivatives and the zero-order hold.** The plant holds each torque over a control period:
 τ_k, recorded with state k, acts over [t_k, t_{k+1}) — over [t_{k+D}, t_{k+D+1}) with a
-command delay of D periods (a realtime plant applies the answer one tick late: D = 1). So (3)
-is used in its exact sampled form, integrated over each period and divided by dt::
+command delay of D periods (``fjr-sim --delay-periods``); a realtime plant switches to a command
+when it arrives, partway through the period, which a fractional D describes (the period's mean
+torque mixes the two commands linearly). So (3) is used in its exact sampled form, integrated
+over each period and divided by dt::
 
     J_m (q̇_m,k+1 − q̇_m,k)/dt + K mean_k(q_m − q) [+ B mean_k(q̇_m)] = τ_{k−D}      (3, per period)
 
@@ -31,14 +33,14 @@ sequences then go through the same Savitzky–Golay smoothing (``scipy.signal.sa
 local cubic, ``polyorder`` 3, over ``window_s`` = 0.05 s, 51 samples at 1 kHz; its smoothing
 gain is 0.9986 at 5 Hz and 0.979 at 10 Hz, its derivative 0.9992 and 0.988 of the exact one,
 well above the paper arm's joint mode √(k/j) = 6.3 rad/s ≈ 1 Hz), which cuts sensor noise and
-leaves a linear equation exact; half a window is dropped at each end. Measured on the
-three-link arm's start (torque saturated at 200 N·m and rate limited, first 3 s): the
-per-period form fits J_m to 3·10⁻⁶ relative; the Savitzky–Golay smoothing of τ at the samples
-with the best half-sample shift (an earlier version) left 0.5 N·m of residual and J_m1 15 %
-low over a 20 s run.
+leaves a linear equation exact; half a window is dropped at each end. Measured on
+config/three_link.yaml (20 s; its start saturates the torque at 200 N·m): the per-period form
+gets every parameter to 3.5·10⁻⁶ relative; smoothing τ at the samples instead, with the best
+half-sample shift for the hold (this module's first version), left 0.5 N·m of residual on the
+shoulder's rotor and its J_m 15 % low.
 
-**Alignment.** D is found by the residual of (3) over D = 0…3 (``torque_delay="auto"``,
-each residual reported): a lockstep run gives 0, a run with one period of command delay 1
+**Alignment.** D is found by the residual of (3) over D = 0, 0.1, …, 3 (``torque_delay="auto"``,
+the residuals reported): a lockstep run gives 0, a run with one period of command delay 1
 (test/test_identify.py). λ is the multiplier at the recorded state itself (the plant computes
 it from q, q̇, q_m at t_k), so it is used unshifted; a scan of λ delayed by −1…1 samples
 (interpolated) is reported to confirm it (it picks 0 on clean recordings;
@@ -106,7 +108,8 @@ from .rundata import RunData
 
 __all__ = ["Recording", "Estimate", "PoorExcitation", "load_recording", "read_bag_run_data",
            "recording_from_run_data", "Regressor", "uniform_segments", "filter_signals", "identify",
-           "predict_torque", "torque_prediction_error", "main", "DEFAULT_WINDOW_S", "DEFAULT_POLYORDER", "DEFAULT_MAX_CONDITION"]
+           "predict_torque", "torque_prediction_error", "main", "DEFAULT_WINDOW_S", "DEFAULT_POLYORDER",
+           "DEFAULT_MAX_CONDITION"]
 
 DEFAULT_WINDOW_S = 0.05          # Savitzky–Golay window (s)
 DEFAULT_POLYORDER = 3            # Savitzky–Golay polynomial order
