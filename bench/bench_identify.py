@@ -31,13 +31,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
 
-from common import write_results  # noqa: E402
-from tasks import TASKS  # noqa: E402
+from common import write_results
+from tasks import TASKS
 
-from fjr_control.identify import (PoorExcitation, identify, load_recording, recording_from_run_data,  # noqa: E402
+from fjr_control.identify import (PoorExcitation, identify, load_recording, recording_from_run_data,
                                   torque_prediction_error)
-from fjr_control.sim import load_config, run_sampled  # noqa: E402
-from test_identify import CONSTANT, as_measured  # noqa: E402
+from fjr_control.sim import load_config, run_sampled
+from test_identify import CONSTANT, as_measured
 
 ROOT = Path(__file__).resolve().parents[1]
 EXC = ROOT / "config" / "excitation.yaml"

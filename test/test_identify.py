@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
 EXCITATION = CONFIG / "excitation.yaml"
 sys.path.insert(0, str(ROOT / "bench"))
-from tasks import TASKS  # noqa: E402  (the task family's sensor noise levels)
+from tasks import TASKS
 
 NOISE = TASKS["noise_both"]["loop"]          # angle_noise 1e-4 rad on q, q_m; force_noise 0.05 N on λ; seed
 DURATION = 20.0
