@@ -57,8 +57,12 @@ def _clip_start_transient(ax, t, y, t_from: float = 1.0, ratio: float = 3.0) -> 
             transform=ax.transAxes, va="top", fontsize=7, color="0.3")
 
 
-def _blend_differs(a, b) -> bool:
-    return a.shape == b.shape and np.nanmax(np.abs(a - b), initial=0.0) > 1e-9
+def _blend_differs(t, ref, t_law, law) -> bool:
+    """Does the law's (blended) reference, at its own times, differ from the task's?"""
+    if not len(t_law) or not len(t):
+        return False
+    at = np.interp(t_law, t, ref)
+    return np.nanmax(np.abs(at - law), initial=0.0) > 1e-9
 
 
 def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 120) -> list[Path]:
@@ -71,6 +75,9 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
     fig5_joint_torques.png     the commanded rotor torques τ
     fig_errors.png             e_p = q2d − q2, λ̃ = λd − λ, z̃1, z̃2, and V3 (log scale)
     =========================  ===================================================================
+
+    The law's outputs (its blended references, z̃1, z̃2, V3) are drawn at their own times
+    (RunData.law: a ROS run's controller state may come at a lower rate than the samples).
 
     References and errors are the **task** references (the paper's q2d = π(1/4 + sin(πt)/24),
     λd = 5 + sin(πt)), not the start blend, as in ``rundata.summary``; where the law's
@@ -96,16 +103,16 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
         paths.append(p)
 
     # Fig. 2 / Fig. 3: independent joint(s) against the task reference
-    for name, meas, ref, law_ref, ylabel in (
-            (FIGURES[0], rd["q2"], rd["q2d_task"], rd["q2d"], "angle (rad)"),
-            (FIGURES[1], rd["q2dot"], rd["q2d_dot_task"], rd["q2d_dot"], "velocity (rad/s)")):
+    for name, meas, ref, (t_law, law_ref), ylabel in (
+            (FIGURES[0], rd["q2"], rd["q2d_task"], rd.law("q2d"), "angle (rad)"),
+            (FIGURES[1], rd["q2dot"], rd["q2d_dot_task"], rd.law("q2d_dot"), "velocity (rad/s)")):
         fig, ax = plt.subplots(figsize=(6.4, 3.6))
         sym = "q" if name == FIGURES[0] else "q̇"
         for i, j in enumerate(ind):
             ax.plot(t, meas[:, i], label=f"{sym}2 ({j})")
             ax.plot(t, ref[:, i], "--", label=f"{sym}2d ({j}), task")
-            if _blend_differs(ref[:, i], law_ref[:, i]):
-                ax.plot(t, law_ref[:, i], ":", label=f"{sym}2d ({j}), law (start blend)")
+            if _blend_differs(t, ref[:, i], t_law, law_ref[:, i]):
+                ax.plot(t_law, law_ref[:, i], ":", label=f"{sym}2d ({j}), law (start blend)")
         ax.set_ylabel(ylabel)
         ax.set_title(("Joint position" if name == FIGURES[0] else "Joint velocity") + " and reference")
         ax.legend(loc="best", fontsize=8)
@@ -113,11 +120,12 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
 
     # Fig. 4: constraint force
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    t_law, lamd = rd.law("lamd")
     for i in range(rd.m):
         ax.plot(t, rd["lam"][:, i], label=f"λ{'' if rd.m == 1 else i}")
         ax.plot(t, rd["lamd_task"][:, i], "--", label=f"λd{'' if rd.m == 1 else i}, task")
-        if _blend_differs(rd["lamd_task"][:, i], rd["lamd"][:, i]):
-            ax.plot(t, rd["lamd"][:, i], ":", label="λd, law (start blend)")
+        if _blend_differs(t, rd["lamd_task"][:, i], t_law, lamd[:, i]):
+            ax.plot(t_law, lamd[:, i], ":", label="λd, law (start blend)")
     ax.set_ylabel("force (N)")
     ax.set_title("Constraint force and reference")
     ax.legend(loc="best", fontsize=8)
@@ -146,13 +154,14 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
     _clip_start_transient(axes[0], t, e_p)
     _clip_start_transient(axes[1], t, e_lam)
     for k, key, lab in ((2, "z1_tilde", "z̃1"), (3, "z2_tilde", "z̃2")):
+        t_law, z = rd.law(key)
         for i, j in enumerate(joints):
-            axes[k].plot(t, rd[key][:, i], label=j)
+            axes[k].plot(t_law, z[:, i], label=j)
         axes[k].set_ylabel(lab)
-        _clip_start_transient(axes[k], t, rd[key])
-    v3 = np.asarray(rd["V3"], float)
+        _clip_start_transient(axes[k], t_law, z)
+    t_law, v3 = rd.law("V3")
     pos = np.where(v3 > 0, v3, np.nan)
-    axes[4].semilogy(t, pos)
+    axes[4].semilogy(t_law, pos)
     axes[4].set_ylabel("V3")
     for ax in axes[:4]:
         ax.legend(loc="upper right", fontsize=7)

@@ -276,25 +276,32 @@ class _Columns:
         n = len(self.rows)
         if not n:
             return 0
-        has_t = self.t[0] is not None
-        has_seq = bool(self.seq)
+        self.send_block(rec, self.t if self.t[0] is not None else None, self.rows, self.seq or None)
+        self.t, self.seq, self.rows = [], [], []
+        return n
+
+    def send_block(self, rec: rr.RecordingStream, t_ns, rows, seq=None) -> None:
+        """Send rows (n × len(paths)) at once: ``t_ns`` their sim_time (None: none), ``seq``
+        their command_index (None: none). The buffered rows are left alone."""
+        values = np.asarray(rows, dtype=np.float64).reshape(-1, len(self.paths))
+        n = len(values)
+        if not n:
+            return
+        has_t, has_seq = t_ns is not None, seq is not None
         schema = self._schemas.get((has_t, has_seq))
         if schema is None:
             schema = self._schemas[(has_t, has_seq)] = pa.schema(
                 ([_TIME_FIELD] if has_t else []) + ([_SEQ_FIELD] if has_seq else []) + self._data_fields)
         cols, index = [], []
         if has_t:
-            cols.append(pa.array(self.t, type=pa.duration("ns")))
+            cols.append(pa.array(np.asarray(t_ns, dtype=np.int64), type=pa.duration("ns")))
             index.append(TIMELINE)
         if has_seq:
-            cols.append(pa.array(self.seq, type=pa.int64()))
+            cols.append(pa.array(np.asarray(seq, dtype=np.int64), type=pa.int64()))
             index.append(COMMAND_TIMELINE)
-        values = np.asarray(self.rows, dtype=np.float64).reshape(n, len(self.paths))
         offsets = pa.array(np.arange(n + 1, dtype=np.int32))
         cols += [pa.ListArray.from_arrays(offsets, pa.array(values[:, j])) for j in range(len(self.paths))]
         rec.send_record_batch(pa.RecordBatch.from_arrays(cols, schema=schema), index=index)
-        self.t, self.seq, self.rows = [], [], []
-        return n
 
 
 @dataclass
@@ -335,6 +342,7 @@ class RunLogger:
         self._ind_idx_by_names: dict = {}
         self._names_cache: dict = {}
         self.values_logged = 0
+        self._last_group: _Columns | None = None
         self._log_static()
 
     # -- statics ------------------------------------------------------------------------
@@ -360,8 +368,35 @@ class RunLogger:
             g.seq.append(seq)
         g.rows.append(values)
         self.values_logged += len(values)
+        self._last_group = g
         if len(g.rows) >= self.max_rows:
             g.send(self.rec)
+
+    def block(self, log_first, t_ns, rows, seq=None) -> None:
+        """Log a whole block of one topic's rows at once (offline: a recorded run).
+
+        ``log_first()`` logs the block's first row through the per-row method (joint_state,
+        constraint, ...), which fixes the group — entity paths, names, styles — exactly as live;
+        then every row of ``rows`` (n × the values that method lays out per row, in its order)
+        is sent in one batch in its place. ``t_ns``: the rows' sim_time (ns); ``seq``: their
+        command_index (commands)."""
+        rows = np.asarray(rows, dtype=np.float64)
+        if not len(rows):
+            return
+        self._last_group = None
+        log_first()
+        g = self._last_group
+        if g is None or not g.rows:               # sent already (max_rows reached): not a block
+            raise ValueError("block: the first row was not buffered (max_rows too small for a block)")
+        first = g.rows.pop()
+        g.t.pop()
+        if g.seq:
+            g.seq.pop()
+        if rows.reshape(len(rows), -1).shape[1] != len(first):
+            raise ValueError(f"block: rows of {rows.reshape(len(rows), -1).shape[1]} values, the layout has "
+                             f"{len(first)}")
+        self.values_logged += rows.size - len(first)
+        g.send_block(self.rec, t_ns, rows, seq)
 
     def _index_names(self, kind: str, length: int) -> list[str]:
         key = (kind, length)
@@ -602,9 +637,10 @@ def log_run(rundata, path_rrd: str | Path, *, application_id: str = "fjr", recor
     K (q_m − q) of ``joint_states/effort/<joint>``: without it those entities are not
     written. Per sample i, as the plant and controller would publish it at t[i]:
     joint_states (q, q_m; q̇, q̇_m; K(q_m − q), τ), contact_wrench (force), constraint_state
-    (λ, σ, σ̇, applied τ), the command τ (command_index i), controller/state (q2d, q2d_dot,
+    (λ, σ, σ̇, applied τ), the command τ (command_index i); controller/state (q2d, q2d_dot,
     e_p = q2d − q2, e_p_dot = q2d_dot − q̇2, lambda_d, lambda_measured, λ̃ = λd − λ, e_λ, s,
-    z̃1, z̃2, ρ, V3, τ_raw, τ, compute time), and the arm every ``arm_every_n`` samples.
+    z̃1, z̃2, ρ, V3, τ_raw, τ, compute time) at the law's own times (RunData.law); and the arm
+    every ``arm_every_n`` samples. Each topic is sent as one block (RunLogger.block).
     """
     path = Path(path_rrd)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -617,27 +653,47 @@ def log_run(rundata, path_rrd: str | Path, *, application_id: str = "fjr", recor
     t_ns = np.round(t * 1e9).astype(np.int64)
     N = len(t)
     A = {k: np.asarray(rundata[k], float).reshape(N, -1) for k in
-         ("q", "qd", "qm", "qmd", "lam", "lamd", "q2", "q2dot", "q2d", "q2d_dot", "e_lam", "s", "z1_tilde",
-          "z2_tilde", "rho", "V3", "tau_raw", "tau", "force", "sigma", "sigma_dot", "compute_time_s")}
+         ("q", "qd", "qm", "qmd", "lam", "q2", "q2dot", "tau", "force", "sigma", "sigma_dot")}
     names = list(geo.joint_names) + list(geo.rotor_names)
     K = rundata.meta.get("joint_stiffness")
     effort = (np.hstack([np.asarray(K, float) * (A["qm"] - A["q"]), A["tau"]]) if K is not None else None)
     pos = np.hstack([A["q"], A["qm"]])
     vel = np.hstack([A["qd"], A["qmd"]])
-    ctl = {"q2d": A["q2d"], "q2d_dot": A["q2d_dot"], "e_p": A["q2d"] - A["q2"],
-           "e_p_dot": A["q2d_dot"] - A["q2dot"], "lambda_d": A["lamd"], "lambda_measured": A["lam"],
-           "lambda_tilde": A["lamd"] - A["lam"], "e_lambda": A["e_lam"], "s": A["s"],
-           "z1_tilde": A["z1_tilde"], "z2_tilde": A["z2_tilde"], "tau_raw": A["tau_raw"], "tau": A["tau"],
-           "rho": A["rho"][:, 0], "v3": A["V3"][:, 0], "compute_time_s": A["compute_time_s"][:, 0]}
-    for i in range(N):
+    if N:
+        log.block(lambda: log.joint_state(int(t_ns[0]), pos[0], vel[0], None if effort is None else effort[0], names),
+                  t_ns, np.hstack([pos, vel] + ([] if effort is None else [effort])))
+        log.block(lambda: log.wrench(int(t_ns[0]), A["force"][0]), t_ns, A["force"][:, :2])
+        log.block(lambda: log.constraint(int(t_ns[0]), A["lam"][0], A["sigma"][0], A["sigma_dot"][0], A["tau"][0]),
+                  t_ns, np.hstack([A["lam"], A["sigma"], A["sigma_dot"], A["tau"]]))
+        log.block(lambda: log.command(int(t_ns[0]), 0, A["tau"][0]), t_ns, A["tau"], seq=np.arange(N))
+    # the law's outputs: at their own times where the run has a law table (rows without NaN)
+    law_t, _ = rundata.law("rho")
+    if law_t.size:
+        L = {k: rundata.law(k)[1].reshape(len(law_t), -1) for k in
+             ("q2d", "q2d_dot", "lamd", "e_lam", "s", "z1_tilde", "z2_tilde", "tau_raw", "tau", "rho", "V3",
+              "compute_time_s")}
+        lt_ns = np.round(law_t * 1e9).astype(np.int64)
+        # q2 and λ at the law's times, for e_p, λ̃ (the sample rows with those stamps)
+        at = np.searchsorted(t_ns, lt_ns).clip(0, max(N - 1, 0))
+        same = t_ns[at] == lt_ns
+        q2 = np.where(same[:, None], A["q2"][at], np.nan)
+        q2dot = np.where(same[:, None], A["q2dot"][at], np.nan)
+        lam = np.where(same[:, None], A["lam"][at], np.nan)
+        ctl = {"q2d": L["q2d"], "q2d_dot": L["q2d_dot"], "e_p": L["q2d"] - q2, "e_p_dot": L["q2d_dot"] - q2dot,
+               "lambda_d": L["lamd"], "lambda_measured": lam, "lambda_tilde": L["lamd"] - lam,
+               "e_lambda": L["e_lam"], "s": L["s"], "z1_tilde": L["z1_tilde"], "z2_tilde": L["z2_tilde"],
+               "tau_raw": L["tau_raw"], "tau": L["tau"], "rho": L["rho"][:, 0], "v3": L["V3"][:, 0],
+               "compute_time_s": L["compute_time_s"][:, 0]}
+        order = [f for f in CONTROLLER_ARRAY_FIELDS if f in ctl] + [f for f in CONTROLLER_SCALAR_FIELDS if f in ctl]
+        log.block(lambda: log.controller_state(int(lt_ns[0]), {k: v[0] for k, v in ctl.items()}), lt_ns,
+                  np.hstack([np.asarray(ctl[f], float).reshape(len(lt_ns), -1) for f in order]))
+    law_q2d = {int(k): i for i, k in enumerate(np.round(law_t * 1e9).astype(np.int64))} if law_t.size else {}
+    q2d_l, lamd_l = (rundata.law("q2d")[1], rundata.law("lamd")[1]) if law_t.size else (None, None)
+    for i in range(0, N, max(int(arm_every_n), 1) if arm_every_n else N + 1):
         ti = int(t_ns[i])
-        log.joint_state(ti, pos[i], vel[i], None if effort is None else effort[i], names)
-        log.wrench(ti, A["force"][i])
-        log.constraint(ti, A["lam"][i], A["sigma"][i], A["sigma_dot"][i], A["tau"][i])
-        log.command(ti, i, A["tau"][i])
-        log.controller_state(ti, {k: v[i] for k, v in ctl.items()})
-        if i % arm_every_n == 0:
-            log.arm(ti, A["q"][i], A["qm"][i], A["force"][i], A["q2d"][i], A["lamd"][i])
+        j = law_q2d.get(ti)
+        log.arm(ti, A["q"][i], A["qm"][i], A["force"][i], None if j is None else q2d_l[j],
+                None if j is None else lamd_l[j])
     log.flush()
     rec.flush()
     rec.disconnect()

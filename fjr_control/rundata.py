@@ -12,6 +12,11 @@ inside it. ``summary`` computes the figures of ``summary.json`` (issue #3 §4):
 
 Errors are against the **task** references (the paper's q2d, λd), not the start
 blend: e_p = q2d_task − q2, λ̃ = λd_task − λ.
+
+The law's internals may come at a lower rate than the samples (a ROS run's controller
+state is decimated in realtime): :meth:`RunData.set_law` keeps them as a table of their
+own (:data:`LAW_FIELDS`, its own times, no NaN), and :meth:`RunData.law` returns that
+table's column — or, for a run without one (fjr-sim), the sample rows where it is finite.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunData", "FIELDS", "summary", "WINDOWS"]
+__all__ = ["RunData", "FIELDS", "LAW_FIELDS", "summary", "WINDOWS"]
 
 # name → columns: "n" joints, "k" independent joints, "m" constraint rows, or an int
 FIELDS = {
@@ -35,6 +40,11 @@ FIELDS = {
     "compute_time_s": 1,
 }
 
+# The law's own outputs, as the controller reports them (its state message)
+LAW_FIELDS = ("t", "lamd", "q2d", "q2d_dot", "e_lam", "s", "z1_tilde", "z2_tilde", "rho", "V3", "tau_raw", "tau",
+              "compute_time_s")
+_SCALAR = ("t", "rho", "V3", "compute_time_s")
+
 WINDOWS = ((0.0, 10.0), (2.0, 10.0), (5.0, 10.0))
 
 
@@ -46,6 +56,7 @@ class RunData:
         dims = {"n": n, "m": m, "k": n - m}
         self.arrays = {name: np.full((capacity, dims.get(c, c) if isinstance(c, str) else c), np.nan)
                        for name, c in FIELDS.items()}
+        self.law_arrays: dict[str, np.ndarray] = {}     # LAW_FIELDS at the law's own times (set_law)
 
     def append(self, **row) -> None:
         i = self.size
@@ -58,24 +69,51 @@ class RunData:
 
     def __getitem__(self, name: str) -> np.ndarray:
         a = self.arrays[name][: self.size]
-        return a[:, 0] if a.shape[1] == 1 and name in ("t", "rho", "V3", "compute_time_s") else a
+        return a[:, 0] if a.shape[1] == 1 and name in _SCALAR else a
+
+    def set_law(self, **arrays) -> None:
+        """The law's outputs at their own times: every name of LAW_FIELDS, one row each, no NaN
+        in ``t``; arrays of the same length."""
+        missing = set(LAW_FIELDS) - set(arrays)
+        if missing:
+            raise ValueError(f"set_law: missing {sorted(missing)}")
+        rows = {k: len(np.asarray(v)) for k, v in arrays.items()}
+        if len(set(rows.values())) > 1:
+            raise ValueError(f"set_law: columns of different lengths {rows}")
+        self.law_arrays = {}
+        for k in LAW_FIELDS:
+            a = np.asarray(arrays[k], float)
+            self.law_arrays[k] = a.reshape(rows[k], -1) if rows[k] else a.reshape(0, a.shape[-1] if a.ndim == 2 else 1)
+
+    def law(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(times, values) of one of the law's outputs, rows without NaN: from the law's own
+        table if the run has one, else from the sample rows where ``name`` is finite."""
+        if self.law_arrays:
+            t, a = self.law_arrays["t"][:, 0], self.law_arrays[name]
+        else:
+            t, a = self["t"], self.arrays[name][: self.size]
+        ok = np.isfinite(t) & np.isfinite(a).all(axis=1)
+        return t[ok], (a[ok, 0] if a.shape[1] == 1 and name in _SCALAR else a[ok])
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, __meta__=json.dumps(self.meta),
-                            **{k: v[: self.size] for k, v in self.arrays.items()})
+                            **{k: v[: self.size] for k, v in self.arrays.items()},
+                            **{f"law.{k}": v for k, v in self.law_arrays.items()})
         return path
 
     @classmethod
     def load(cls, path: str | Path) -> "RunData":
         with np.load(path) as z:
             meta = json.loads(str(z["__meta__"]))
-            arrays = {k: z[k] for k in z.files if k != "__meta__"}
+            arrays = {k: z[k] for k in z.files if k != "__meta__" and not k.startswith("law.")}
+            law = {k[4:]: z[k] for k in z.files if k.startswith("law.")}
         n = arrays["q"].shape[1]
         m = arrays["lam"].shape[1]
         rd = cls(n, m, 1, meta)
         rd.arrays = arrays
+        rd.law_arrays = law
         rd.size = len(arrays["t"])
         return rd
 
