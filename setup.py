@@ -4,7 +4,7 @@
 
 The ROS 2 package (nodes, messages) is built with colcon from package.xml and
 CMakeLists.txt; this file is for people who only want the model, the simulator,
-the law and the offline tools (fjr-sim, fjr-figures). test/test_build.py installs it
+the law and the offline tools (fjr-sim, fjr-figures, fjr-report). test/test_build.py installs it
 into a folder and checks that exactly this is there.
 """
 
@@ -14,7 +14,7 @@ from setuptools.command.build_py import build_py
 # Modules that import rclpy or ROS messages: built by colcon only, never by pip.
 ROS_MODULES = {"fjr_common.ros_params", "fjr_common.rt_loop", "fjr_common.diagnostics", "fjr_common.managed",
                "fjr_plant.plant_node", "fjr_control.controller_node", "fjr_control.recorder_node",
-               "fjr_control.demo", "fjr_control.bag"}
+               "fjr_control.demo"}
 
 
 class BuildCore(build_py):
@@ -34,9 +34,10 @@ if __name__ == "__main__":                  # importable: test_build.py reads RO
         packages=["fjr_common", "fjr_plant", "fjr_control"],
         cmdclass={"build_py": BuildCore},
         install_requires=["numpy>=2.0", "scipy>=1.13", "casadi>=3.6", "pyyaml>=6.0"],
-        extras_require={"viz": ["rerun-sdk>=0.41", "matplotlib>=3.8"]},
+        extras_require={"viz": ["rerun-sdk>=0.41", "matplotlib>=3.8", "mcap>=1.2", "mcap-ros2-support>=0.5"]},
         entry_points={"console_scripts": [
             "fjr-sim = fjr_control.sim:main",
             "fjr-figures = fjr_control.figures:main",
+            "fjr-report = fjr_control.report:main",
         ]},
     )

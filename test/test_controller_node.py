@@ -468,7 +468,7 @@ def test_demo_runs_the_loop_and_writes_the_summary(ros_env, tmp_path):
     """``make demo``'s runner, short: nodes as processes, every state recorded, exit 0."""
     out = tmp_path / "demo"
     p = subprocess.run([sys.executable, "-m", "fjr_control.demo", "--config", str(SANE), "--out", str(out),
-                        "--duration", "0.5"], env=ros_env, capture_output=True, text=True, timeout=120)
+                        "--duration", "0.5", "--mode", "lockstep"], env=ros_env, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "lockstep    [0,10]" in p.stdout and "real time" in p.stdout, p.stdout
     s = json.loads((out / "summary.json").read_text())
