@@ -16,6 +16,7 @@ index, reading needs only ``mcap`` and ``mcap-ros2-support``.
 
 from __future__ import annotations
 
+import math
 import re
 import struct
 from dataclasses import dataclass, field
@@ -24,7 +25,8 @@ from pathlib import Path
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["BagWriter", "message_definition", "read_bag", "Recording", "CONFIG_ATTACHMENT", "BagError"]
+__all__ = ["BagWriter", "message_definition", "read_bag", "Recording", "MessageTable", "CONFIG_ATTACHMENT",
+           "BagError"]
 
 #: Name of the attachment holding the run's ROS 2 parameter file (plant and controller sections).
 CONFIG_ATTACHMENT = "config.yaml"
@@ -130,8 +132,8 @@ class Recording:
     ``js_*``: every joint state (stamp ns, position and velocity by ``js_names``);
     ``wrench_*``: every contact wrench (stamp ns, F_x, F_y); ``cmd_*``: every command, the
     stamp of the state it answers (from its layout label, −1 without one) and its values
-    (NaN-padded to the longest); ``controller``: every ControllerState, decoded (fields
-    by name, whatever the bag's schema holds) with its stamp in ``controller_t``;
+    (NaN-padded to the longest); ``controller``: every ControllerState, a MessageTable
+    (columns by field name, whatever the bag's schema holds; empty list without any);
     ``constraint_first``/``constraint_last``: the first and last ConstraintState
     (decoded) — the counters live in the last. ``counts`` per kind, ``attachments`` by name.
     """
@@ -147,8 +149,7 @@ class Recording:
     wrench_force: np.ndarray = None
     cmd_answers: np.ndarray = None
     cmd_tau: np.ndarray = None
-    controller: list = field(default_factory=list)
-    controller_t: np.ndarray = None
+    controller: "MessageTable | list" = field(default_factory=list)
     constraint_first: object = None
     constraint_last: object = None
     log_time_ns: tuple = (0, 0)
@@ -163,8 +164,247 @@ class Recording:
         return None if data is None else data.decode()
 
 
-def _stamp(msg) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+_SIZES = {"bool": 1, "byte": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2, "int32": 4, "uint32": 4,
+          "float32": 4, "int64": 8, "uint64": 8, "float64": 8}
+_DTYPES = {"bool": "u1", "byte": "u1", "char": "u1", "int8": "i1", "uint8": "u1", "int16": "<i2", "uint16": "<u2",
+           "int32": "<i4", "uint32": "<u4", "float32": "<f4", "int64": "<i8", "uint64": "<u8", "float64": "<f8"}
+
+
+class MessageTable:
+    """Messages of one type, decoded into columns: ``column(name)`` is every message's field
+    ``name`` (nested fields dotted: ``header.stamp.sec``), one row per message in recorded
+    order — scalars as (n,), arrays as (n, width) NaN-padded with their lengths in
+    ``lengths(name)``. ``message(i)`` decodes message i whole (mcap_ros2).
+
+    Decoding: the messages are grouped by byte length; for each group the field offsets are
+    walked once through the bag's schema on its first message, every message of the group is
+    checked to have that layout (the same sequence and string lengths at the same places), and
+    the fields are read for all at once with numpy; the first and last of each group are decoded
+    by mcap_ros2 as well and must agree. A message that does not fit is decoded on its own."""
+
+    def __init__(self, schema):
+        from mcap_ros2._dynamic import TimeDefinition, _for_each_msgdef
+        from mcap_ros2.decoder import DecoderFactory
+
+        self.schema = schema
+        self._decode = DecoderFactory().decoder_for("cdr", schema)
+        defs = {"builtin_interfaces/Time": TimeDefinition, "builtin_interfaces/Duration": TimeDefinition}
+
+        def keep(name, short, msgdef):
+            defs[name] = defs[short] = msgdef
+        _for_each_msgdef(schema.name, schema.data.decode(), keep)
+        self._defs = defs
+        self._root = defs[schema.name]
+        self.data: list[bytes] = []
+        self._cols: dict | None = None
+
+    def append(self, data: bytes) -> None:
+        self.data.append(data)
+        self._cols = None
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def message(self, i: int):
+        return self._decode(self.data[i])
+
+    # -- layout of one message -------------------------------------------------------------
+    def _walk(self, data: bytes):
+        """{field: (offset, type, count or None)} and [(offset of a u32 length, its value)]."""
+        fields, checks = {}, []
+        pos = 4
+
+        def align(p, a):
+            r = (p - 4) % a
+            return p + (a - r if r else 0)
+
+        def u32(p):
+            p = align(p, 4)
+            (v,) = struct.unpack_from("<I", data, p)
+            checks.append((p, v))
+            return p + 4, v
+
+        def walk(msgdef, p, prefix):
+            for f in msgdef.fields:
+                t, name = f.type, prefix + f.name
+                fixed = t.array_size if t.is_array and t.is_fixed_size_array() else None
+                if not t.is_primitive_type():
+                    nested = self._defs[f"{t.pkg_name}/{t.type}"]
+                    if t.is_array:
+                        count = fixed
+                        if count is None:
+                            p, count = u32(p)
+                        for k in range(count):
+                            p = walk(nested, p, f"{name}.{k}.")
+                    else:
+                        p = walk(nested, p, name + ".")
+                elif t.type in ("string", "wstring"):
+                    count = fixed if t.is_array else 1
+                    if t.is_array and fixed is None:
+                        p, count = u32(p)
+                    for _ in range(count):
+                        p, n = u32(p)
+                        p += n * (4 if t.type == "wstring" else 1)
+                else:
+                    size = _SIZES[t.type]
+                    if t.is_array:
+                        count = fixed
+                        if count is None:
+                            p, count = u32(p)
+                        if count and size > 1:
+                            p = align(p, size)
+                        fields[name] = (p, t.type, count)
+                        p += size * count
+                    else:
+                        p = align(p, size) if size > 1 else p
+                        fields[name] = (p, t.type, None)
+                        p += size
+            return p
+        end = walk(self._root, pos, "")
+        if end > len(data):
+            raise struct.error("message shorter than its layout")
+        return fields, checks
+
+    def _columns(self) -> dict:
+        if self._cols is not None:
+            return self._cols
+        n = len(self.data)
+        groups: dict[int, list[int]] = {}
+        for i, d in enumerate(self.data):
+            groups.setdefault(len(d), []).append(i)
+        parts = []                                    # (row indices, {field: (values, count)})
+        for length, rows in groups.items():
+            rows = np.array(rows)
+            try:
+                fields, checks = self._walk(self.data[rows[0]])
+            except (struct.error, KeyError, IndexError):
+                fields = None
+            if fields is not None:
+                raw = np.frombuffer(b"".join(self.data[i] for i in rows), np.uint8).reshape(len(rows), length)
+                fit = np.ones(len(rows), bool)
+                for off, v in checks:
+                    fit &= raw[:, off:off + 4].copy().view("<u4")[:, 0] == v
+                cols = {}
+                for name, (off, typ, count) in fields.items():
+                    size = _SIZES[typ]
+                    width = 1 if count is None else count
+                    block = raw[fit, off:off + size * width].copy().view(_DTYPES[typ])
+                    cols[name] = (block.reshape(-1) if count is None else block.reshape(-1, count), count)
+                if fit.any() and self._agrees(cols, rows[fit]):
+                    parts.append((rows[fit], cols))
+                    rows = rows[~fit]
+                else:
+                    fields = None
+            for i in rows:                            # one by one: a layout of its own
+                fields, _ = self._walk(self.data[i])
+                raw = np.frombuffer(self.data[i], np.uint8)[None, :]
+                cols = {name: (raw[:, off:off + _SIZES[t] * (c or 1)].copy().view(_DTYPES[t]).reshape(
+                    (1,) if c is None else (1, c)), c) for name, (off, t, c) in fields.items()}
+                if not self._agrees(cols, np.array([i]), check_all=True):
+                    raise BagError(f"a {self.schema.name} message cannot be read by its schema")
+                parts.append((np.array([i]), cols))
+        out = {}
+        names = list(dict.fromkeys(k for _, cols in parts for k in cols))
+        for name in names:
+            arrays = [(r, cols[name]) for r, cols in parts if name in cols]
+            if all(c is None for _, (_, c) in arrays):
+                col = np.zeros(n, np.result_type(*[v.dtype for _, (v, _) in arrays]))
+                for r, (v, _) in arrays:
+                    col[r] = v
+                out[name] = (col, None)
+            else:
+                width = max((v.shape[1] if v.ndim == 2 else 1) for _, (v, _) in arrays)
+                col, lengths = np.full((n, width), np.nan), np.zeros(n, int)
+                for r, (v, _) in arrays:
+                    v = v.reshape(len(r), -1)
+                    col[r, : v.shape[1]] = v
+                    lengths[r] = v.shape[1]
+                out[name] = (col, lengths)
+        self._cols = out
+        return out
+
+    def _agrees(self, cols: dict, rows: np.ndarray, check_all: bool = False) -> bool:
+        """Do the columns of these rows match mcap_ros2's decoding (first and last, or all)?"""
+        picks = range(len(rows)) if check_all else sorted({0, len(rows) - 1})
+        for k in picks:
+            msg = self._decode(self.data[rows[k]])
+            for name, (v, count) in cols.items():
+                ref = msg
+                for part in name.split("."):
+                    ref = ref[int(part)] if part.isdigit() else getattr(ref, part)
+                got = v[k] if count is None else list(v[k])
+                if isinstance(ref, (bytes, bytearray)):
+                    ref = list(ref)
+                if count is None:
+                    if not (got == ref or (isinstance(ref, float) and math.isnan(ref) and math.isnan(got))):
+                        return False
+                elif not np.array_equal(np.asarray(got, float), np.asarray(ref, float), equal_nan=True):
+                    return False
+        return True
+
+    def column(self, name: str) -> np.ndarray:
+        cols = self._columns()
+        if name not in cols:
+            return np.zeros((len(self), 0)) if len(self) else np.zeros(0)
+        return cols[name][0]
+
+    def has(self, name: str) -> bool:
+        return name in self._columns()
+
+    def lengths(self, name: str) -> np.ndarray:
+        """Entries of an array field per message (0 where it was empty)."""
+        col = self._columns().get(name)
+        return np.zeros(len(self), int) if col is None or col[1] is None else col[1]
+
+
+_RECORD = struct.Struct("<BQ")          # opcode, length
+_MESSAGE = struct.Struct("<HIQQ")       # channel id, sequence, log time, publish time
+_OP_MESSAGE = 0x05
+
+
+def _messages(fh, reader):
+    """(schema, channel, log time, data) of every message, chunk by chunk in file order: the chunks'
+    records parsed here (struct over the decompressed bytes), ~10× cheaper per message than the
+    mcap reader's record objects; that reader's own iteration where the file has no chunk index
+    or the chunks do not hold every message the statistics count."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+
+    summary = reader.get_summary()
+    stats = summary.statistics if summary is not None else None
+    if summary is None or not summary.chunk_indexes or stats is None:
+        for schema, channel, m in reader.iter_messages(log_time_order=False):
+            yield schema, channel, m.log_time, m.data
+        return
+    channels, schemas = summary.channels, summary.schemas
+    out = []
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        fh.seek(ci.chunk_start_offset + _RECORD.size)
+        chunk = Chunk.read(ReadDataStream(fh))
+        if chunk.compression == "zstd":
+            import zstandard
+            data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        elif chunk.compression == "lz4":
+            import lz4.frame
+            data = lz4.frame.decompress(chunk.data)
+        elif not chunk.compression:
+            data = chunk.data
+        else:
+            raise BagError(f"chunk compression {chunk.compression!r} is not supported")
+        pos, end = 0, len(data)
+        while pos < end:
+            op, length = _RECORD.unpack_from(data, pos)
+            body = pos + _RECORD.size
+            if op == _OP_MESSAGE:
+                ch, _seq, log_time, _pub = _MESSAGE.unpack_from(data, body)
+                c = channels[ch]
+                out.append((schemas.get(c.schema_id), c, log_time, data[body + _MESSAGE.size: body + length]))
+            pos = body + length
+    if len(out) != stats.message_count:                 # messages outside the chunks: read it whole
+        for schema, channel, m in reader.iter_messages(log_time_order=False):
+            yield schema, channel, m.log_time, m.data
+        return
+    yield from out
 
 
 def read_bag(path: str | Path) -> Recording:
@@ -179,10 +419,11 @@ def read_bag(path: str | Path) -> Recording:
     path = Path(path)
     rec = Recording(path=path)
     js = JointStateReader()
-    js_t, js_pos, js_vel, w_t, w_f, c_ans, c_tau, ctl, ctl_t = ([] for _ in range(9))
+    js_t, js_pos, js_vel, w_t, w_f, c_ans, c_tau = ([] for _ in range(7))
     order: dict[int, list | None] = {}           # id(names list) → indices into js_names (None: same order)
     decoders: dict[int, object] = {}
     last_cs = None
+    table = None
     factory = DecoderFactory()
     counts = dict.fromkeys(KINDS.values(), 0)
     t_lo, t_hi = None, None
@@ -191,13 +432,11 @@ def read_bag(path: str | Path) -> Recording:
             reader = make_reader(fh)
             for att in reader.iter_attachments():
                 rec.attachments[att.name] = bytes(att.data)
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
+            for schema, channel, lt, data in _messages(fh, reader):
                 kind = KINDS.get(schema.name) if schema is not None else None
                 if kind is None:
                     continue
                 counts[kind] += 1
-                data = message.data
-                lt = message.log_time
                 if t_lo is None or lt < t_lo:
                     t_lo = lt
                 if t_hi is None or lt > t_hi:
@@ -235,9 +474,9 @@ def read_bag(path: str | Path) -> Recording:
                         if dec is None:
                             dec = decoders[schema.id] = factory.decoder_for("cdr", schema)
                         if kind == "controller_state":
-                            msg = dec(data)
-                            ctl.append(msg)
-                            ctl_t.append(_stamp(msg))
+                            if table is None:
+                                table = MessageTable(schema)
+                            table.append(data)
                         else:
                             if rec.constraint_first is None:
                                 rec.constraint_first = dec(data)
@@ -263,6 +502,6 @@ def read_bag(path: str | Path) -> Recording:
     rec.cmd_tau = np.full((len(c_tau), width), np.nan)
     for i, v in enumerate(c_tau):
         rec.cmd_tau[i, : len(v)] = v
-    rec.controller = ctl
-    rec.controller_t = np.array(ctl_t, dtype=np.int64)
+    if table is not None:
+        rec.controller = table
     return rec

@@ -128,13 +128,15 @@ def build_run_data(rec: Recording, pv: dict, cv: dict, mode: str) -> tuple[RunDa
     constraint = make_constraint(pv["constraint.kind"])
     m = constraint.m
     ind = meta["independent_joints"]
-    ctl_ok = [(i, int(_state_stamp(msg))) for i, msg in enumerate(rec.controller) if msg.status in ANSWERED]
+    ctl = rec.controller
+    ctl_idx = np.flatnonzero(np.isin(ctl.column("status"), ANSWERED)) if len(ctl) else np.zeros(0, int)
+    ctl_stamp = _state_stamps(ctl)[ctl_idx]
     answered = np.unique(rec.cmd_answers[rec.cmd_answers >= 0])
     if not answered.size:                          # commands without a stamp label: the controller's word
-        answered = np.unique([s for _, s in ctl_ok]).astype(np.int64)
+        answered = np.unique(ctl_stamp)
     stamps, first = np.unique(rec.js_t, return_index=True)     # sorted; a repeated stamp counted once
     notes = {"states": int(stamps.size), "answered": int(answered.size),
-             "controller_states": len(rec.controller), "controller_states_answered": len(ctl_ok)}
+             "controller_states": len(ctl), "controller_states_answered": int(ctl_idx.size)}
     if not answered.size:
         return RunData(n, m, 1, meta), notes
     t0 = int(answered[0])
@@ -178,11 +180,10 @@ def build_run_data(rec: Recording, pv: dict, cv: dict, mode: str) -> tuple[RunDa
         for (s, k), j in zip(last.items(), pos_in):
             if j < N and stamps[j] == s:
                 tau[j] = c_tau[k]
-    else:                                           # no labels: the controller's own τ
-        for i, s in ctl_ok:
-            j = np.searchsorted(stamps, s)
-            if j < N and stamps[j] == s:
-                tau[j] = rec.controller[i].tau[:n]
+    elif ctl_idx.size and ctl.column("tau").shape[1] >= n:      # no labels: the controller's own τ
+        j = np.searchsorted(stamps, ctl_stamp).clip(0, N - 1)
+        hit = stamps[j] == ctl_stamp
+        tau[j[hit]] = ctl.column("tau")[ctl_idx[hit], :n]
     answered_rows = np.isfinite(tau).all(axis=1)
     notes["unanswered_states"] = int(N - answered_rows.sum())
     notes["missing_wrenches"] = int(N - np.isfinite(force[:, 0]).sum())
@@ -200,57 +201,68 @@ def build_run_data(rec: Recording, pv: dict, cv: dict, mode: str) -> tuple[RunDa
                     ("tau", tau)):
         A[name][:] = v
     rd.size = N
-    _law(rd, rec, ctl_ok, stamps, t0, ind, n)
+    _law(rd, ctl, ctl_idx[ctl_stamp >= t0], ctl_stamp[ctl_stamp >= t0], stamps, t0, ind)
     notes["law_samples"] = int(len(rd.law_arrays["t"]))
     return rd, notes
 
 
-def _state_stamp(msg) -> int:
-    """The stamp of the joint state a ControllerState answered (its header's if it has none)."""
-    s = _field(msg, "state_stamp")
-    ns = int(s.sec) * 1_000_000_000 + int(s.nanosec) if s is not None else 0
-    return ns or int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+def _state_stamps(ctl) -> np.ndarray:
+    """Per ControllerState, the stamp of the joint state it answered (its header's if it has none)."""
+    if not len(ctl):
+        return np.zeros(0, np.int64)
+
+    def ns(prefix):
+        return (ctl.column(prefix + ".sec").astype(np.int64) * 1_000_000_000
+                + ctl.column(prefix + ".nanosec").astype(np.int64))
+    header = ns("header.stamp")
+    return np.where(ns("state_stamp") != 0, ns("state_stamp"), header) if ctl.has("state_stamp.sec") else header
 
 
-def _law(rd: RunData, rec: Recording, ctl_ok: list, stamps: np.ndarray, t0: int, ind: list, n: int) -> None:
-    """The law's table from the answered controller states at or after t0, and the same values
-    into the rows of the states they answered."""
-    use = [(i, s) for i, s in ctl_ok if s >= t0]
-    N = rd.size
-    cols = {k: [] for k in ("t", "lamd", "q2d", "q2d_dot", "e_lam", "s", "z1_tilde", "z2_tilde", "rho", "V3",
-                            "tau_raw", "tau", "compute_time_s")}
-    row_of = []
-    for i, s in use:
-        msg = rec.controller[i]
-        j = int(np.searchsorted(stamps, s))
-        j = j if j < N and stamps[j] == s else -1
-        q2d_dot = np.asarray(_field(msg, "q2d_dot", ()) or (), float)
-        if not q2d_dot.size:                        # a ControllerState without it: ė_p = q̇2d − q̇2
-            q2d_dot = (np.asarray(msg.e_p_dot, float) + rd.arrays["q2dot"][j]) if j >= 0 else None
-        vals = dict(t=(s - t0) * 1e-9, lamd=msg.lambda_d, q2d=msg.q2d, q2d_dot=q2d_dot, e_lam=msg.e_lambda, s=msg.s,
-                    z1_tilde=msg.z1_tilde, z2_tilde=msg.z2_tilde, rho=msg.rho, V3=msg.v3, tau_raw=msg.tau_raw,
-                    tau=msg.tau, compute_time_s=msg.compute_time_s)
-        if q2d_dot is None or any(np.size(v) == 0 for v in vals.values()):
-            continue                                # an incomplete answer: not part of the table
-        for k, v in vals.items():
-            cols[k].append(np.asarray(v, float).ravel())
-        row_of.append(j)
-    law = {k: (np.array(v) if v else np.zeros((0, 1))) for k, v in cols.items()}
-    rd.set_law(**law)
+LAW_ARRAYS = {"lamd": "lambda_d", "q2d": "q2d", "e_lam": "e_lambda", "s": "s", "z1_tilde": "z1_tilde",
+              "z2_tilde": "z2_tilde", "tau_raw": "tau_raw", "tau": "tau"}
+
+
+def _law(rd: RunData, ctl, idx: np.ndarray, st: np.ndarray, stamps: np.ndarray, t0: int, ind: list) -> None:
+    """The law's table from the answered controller states ``idx`` (stamps ``st``, at or after
+    t0; those with every array, of the first one's lengths), and the same values into the rows
+    of the states they answered. q2d_dot, where a state has none: ė_p + q̇2 of its row."""
+    if idx.size:
+        lengths = np.stack([ctl.lengths(f)[idx] for f in LAW_ARRAYS.values()], axis=1)
+        whole = (lengths == lengths[0]).all(axis=1) & (lengths[0] > 0).all()
+        idx, st = idx[whole], st[whole]
+    N, k = rd.size, len(ind)
+    j = np.searchsorted(stamps, st).clip(0, max(N - 1, 0))
+    j = np.where(stamps[j] == st, j, -1) if N else np.full(len(st), -1)
+    law = {name: ctl.column(f)[idx] if idx.size else np.zeros((0, 1)) for name, f in LAW_ARRAYS.items()}
+    law = {name: v[:, : int(ctl.lengths(LAW_ARRAYS[name])[idx[0]])] if idx.size else v for name, v in law.items()}
+    law["t"] = (st - t0) * 1e-9
+    for name, f in (("rho", "rho"), ("V3", "v3"), ("compute_time_s", "compute_time_s")):
+        law[name] = ctl.column(f)[idx].astype(float) if idx.size else np.zeros(0)
+    q2d_dot = np.full((len(idx), k), np.nan)
+    if idx.size and ctl.has("q2d_dot"):
+        has = ctl.lengths("q2d_dot")[idx] == k
+        q2d_dot[has] = ctl.column("q2d_dot")[idx[has], :k]
+    if idx.size:                                       # ė_p = q̇2d − q̇2
+        derive = ~np.isfinite(q2d_dot).all(axis=1) & (j >= 0) & (ctl.lengths("e_p_dot")[idx] == k)
+        q2d_dot[derive] = ctl.column("e_p_dot")[idx[derive], :k] + rd.arrays["q2dot"][j[derive]]
+    ok = np.isfinite(q2d_dot).all(axis=1)
+    law["q2d_dot"] = q2d_dot
+    rd.set_law(**{name: v[ok] for name, v in law.items()})
     A = rd.arrays
-    rows = np.array(row_of, dtype=int)
+    rows = j[ok]
     sel = rows >= 0
-    for k in ("lamd", "q2d", "q2d_dot", "e_lam", "s", "z1_tilde", "z2_tilde", "rho", "V3", "tau_raw",
-              "compute_time_s"):
-        if sel.any():
-            A[k][rows[sel]] = rd.law_arrays[k][sel]
+    if sel.any():
+        for name in ("lamd", "q2d", "q2d_dot", "e_lam", "s", "z1_tilde", "z2_tilde", "rho", "V3", "tau_raw",
+                     "compute_time_s"):
+            A[name][rows[sel]] = rd.law_arrays[name][sel]
 
 
 # --------------------------------------------------------------------------- summary and judgement
 def _counters(rec: Recording) -> dict:
     """The plant's and the controller's own counters, from their last messages."""
-    cs, st = rec.constraint_last, (rec.controller[-1] if rec.controller else None)
-    stopped = [msg for msg in rec.controller if msg.status == STATUS_STOPPED]
+    ctl = rec.controller
+    cs, st = rec.constraint_last, (ctl.message(len(ctl) - 1) if len(ctl) else None)
+    stopped = np.flatnonzero(ctl.column("status") == STATUS_STOPPED) if len(ctl) else ()
     return {"plant_refused_commands": int(_field(cs, "refused_commands", 0) or 0),
             "plant_command_timeouts": int(_field(cs, "command_timeouts", 0) or 0),
             "controller_refused_states": int(_field(st, "refused_states", 0) or 0),
@@ -277,8 +289,8 @@ def bag_missed(rec: Recording) -> dict:
             out[k] = {"published": states, "received": rec.counts[k], "missed": max(states - rec.counts[k], 0)}
         out["constraint_state"] = {"published": int(cs.sequence) + 1, "received": rec.counts["constraint_state"],
                                    "missed": max(int(cs.sequence) + 1 - rec.counts["constraint_state"], 0)}
-    if rec.controller:
-        st = rec.controller[-1]
+    if len(rec.controller):
+        st = rec.controller.message(len(rec.controller) - 1)
         published = int(st.sequence) + 1
         out["controller_state"] = {"published": published, "received": rec.counts["controller_state"],
                                    "missed": max(published - rec.counts["controller_state"], 0)}
@@ -313,7 +325,7 @@ def summarize(rd: RunData, rec: Recording, notes: dict, mode: str, pv: dict, sta
         t = rd["t"]
         half = t >= t[-1] / 2                      # the second half, once past the start transient
         e_p = np.abs(rd["q2d_task"] - rd["q2"])[half]
-        e_l = np.abs(rd["lamd_task"] - rd["lam"])[half]
+        e_l = np.abs(rd["lamd_task"] - rd["lam"])[half & np.isfinite(rd["force"]).all(axis=1)]  # recorded force
         s["second_half"] = {"max_abs_position_error_rad": float(np.max(e_p)) if np.isfinite(e_p).all() else math.inf,
                             "max_abs_force_error_N": float(np.max(e_l)) if np.isfinite(e_l).all() else math.inf}
     ps = stats.get("plant")

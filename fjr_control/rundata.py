@@ -11,7 +11,7 @@ inside it. ``summary`` computes the figures of ``summary.json`` (issue #3 §4):
     refused_messages, deadline_misses.
 
 Errors are against the **task** references (the paper's q2d, λd), not the start
-blend: e_p = q2d_task − q2, λ̃ = λd_task − λ.
+blend: e_p = q2d_task − q2, λ̃ = λd_task − λ; λ̃ over the rows whose force was recorded.
 
 The law's internals may come at a lower rate than the samples (a ROS run's controller
 state is decimated in realtime): :meth:`RunData.set_law` keeps them as a table of their
@@ -124,6 +124,7 @@ def summary(rd: RunData, *, mode: str, control_rate_hz: float, refused_messages:
     e_p = rd["q2d_task"] - rd["q2"]
     e_lam = rd["lamd_task"] - rd["lam"]
     tau = rd["tau"]
+    measured = np.isfinite(rd["force"]).all(axis=1)     # rows whose force was recorded (a ROS run may lose one)
     out = {"mode": mode, "control_rate_hz": float(control_rate_hz),
            "duration_s": float(t[-1] - t[0]) if len(t) else 0.0, "samples": int(len(t))}
     for lo, hi in windows:
@@ -133,13 +134,14 @@ def summary(rd: RunData, *, mode: str, control_rate_hz: float, refused_messages:
             out[key] = None
             continue
         ts = t[sel]
+        fsel = sel & measured
         span = max(ts[-1] - ts[0], 1e-12)
         tv = np.abs(np.diff(tau[sel], axis=0)).sum(axis=0) / span if sel.sum() > 1 else np.zeros(rd.n)
         out[key] = {
             "max_abs_position_error_rad": float(np.max(np.abs(e_p[sel]))),
             "rms_position_error_rad": float(np.sqrt(np.mean(e_p[sel] ** 2))),
-            "max_abs_force_error_N": float(np.max(np.abs(e_lam[sel]))),
-            "rms_force_error_N": float(np.sqrt(np.mean(e_lam[sel] ** 2))),
+            "max_abs_force_error_N": float(np.max(np.abs(e_lam[fsel]))) if fsel.any() else None,
+            "rms_force_error_N": float(np.sqrt(np.mean(e_lam[fsel] ** 2))) if fsel.any() else None,
             "peak_abs_torque_Nm": float(np.max(np.abs(tau[sel]))),
             "torque_total_variation_Nm_per_s": [float(x) for x in tv],
         }
