@@ -223,3 +223,30 @@ def test_not_a_bag_is_a_clear_error(tmp_path):
     junk.write_bytes(b"not an mcap file")
     p = run_report(junk, "--config", TUNED)
     assert p.returncode == 2 and "not a readable MCAP bag" in p.stderr, p.stderr
+
+
+def test_controller_states_in_columns_are_mcap_ros2s_decoding(demo, tmp_path):
+    """bag.MessageTable (offsets walked once per layout, read with numpy) against mcap_ros2's
+    own decoder, message by message and field by field, on the demo's bag and on one whose
+    ControllerState schema has a field more (the decimated bag)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from fjr_control.bag import read_bag
+
+    bag = tmp_path / "decimated.mcap"
+    write_bag(demo["bag"], bag, every=EVERY, config=TUNED, stop_at=3)
+    for path in (demo["bag"], bag):
+        table = read_bag(path).controller
+        with open(path, "rb") as fh:
+            msgs = [m for s, _c, _m, m in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                log_time_order=False) if s.name == "fjr/msg/ControllerState"]
+        assert len(table) == len(msgs) > 100
+        for name in ("status", "sequence", "rho", "v3", "deadline_misses", "header.stamp.sec", "state_stamp.nanosec"):
+            np.testing.assert_array_equal(table.column(name), [eval("m." + name) for m in msgs], err_msg=name)
+        for name in ("q2d", "s", "z1_tilde", "tau"):
+            col, lengths = table.column(name), table.lengths(name)
+            for i, m in enumerate(msgs):
+                assert lengths[i] == len(getattr(m, name))
+                np.testing.assert_array_equal(col[i, : lengths[i]], getattr(m, name), err_msg=name)
+    assert table.has("restarts") and (table.column("restarts") == 0).all()
