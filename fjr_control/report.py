@@ -152,38 +152,9 @@ def build_run_data(rec: Recording, pv: dict, cv: dict, mode: str) -> tuple[RunDa
     c = constraint.params_from_values(pv)
     arm = ArmGeometry.from_lengths(constraint, pv["link_lengths"], c)
     surface = Surface(constraint)
-    x_ee, sigma, sigma_dot = np.empty((N, 2)), np.empty((N, m)), np.empty((N, m))
-    for i in range(N):
-        tips, sig, A = arm._eval(q[i])
-        x_ee[i] = tips[-2:]
-        sigma[i] = sig
-        sigma_dot[i] = A.reshape(m, n, order="F") @ qd[i]
-    # the wrench of the same state
-    force = np.full((N, 2), np.nan)
-    w_stamps, w_first = np.unique(rec.wrench_t, return_index=True)
-    at = np.searchsorted(w_stamps, stamps).clip(0, max(w_stamps.size - 1, 0))
-    has_w = w_stamps.size > 0
-    if has_w:
-        found = w_stamps[at] == stamps
-        force[found] = rec.wrench_force[w_first[at[found]]]
-    lam = np.full((N, m), np.nan)
-    for i in np.flatnonzero(np.isfinite(force[:, 0])):
-        lam[i] = surface.lambda_from_force(x_ee[i], force[i], c)
-    # τ: the command that answered each state, held while none did
-    tau = np.full((N, n), np.nan)
-    labelled = rec.cmd_answers >= 0
-    if labelled.any() and rec.cmd_tau.shape[1] >= n:
-        c_ans = rec.cmd_answers[labelled]
-        c_tau = rec.cmd_tau[labelled][:, :n]
-        last = {int(s): k for k, s in enumerate(c_ans)}                 # the last answer to a stamp
-        pos_in = np.searchsorted(stamps, np.fromiter(last, np.int64, len(last)))
-        for (s, k), j in zip(last.items(), pos_in):
-            if j < N and stamps[j] == s:
-                tau[j] = c_tau[k]
-    elif ctl_idx.size and ctl.column("tau").shape[1] >= n:      # no labels: the controller's own τ
-        j = np.searchsorted(stamps, ctl_stamp).clip(0, N - 1)
-        hit = stamps[j] == ctl_stamp
-        tau[j[hit]] = ctl.column("tau")[ctl_idx[hit], :n]
+    x_ee, sigma, sigma_dot = _kinematics(arm, q, qd, m)
+    force, lam = _contact(rec, stamps, x_ee, surface, c, m)
+    tau = _commands(rec, ctl, ctl_idx, ctl_stamp, stamps, n)
     answered_rows = np.isfinite(tau).all(axis=1)
     notes["unanswered_states"] = int(N - answered_rows.sum())
     notes["missing_wrenches"] = int(N - np.isfinite(force[:, 0]).sum())
@@ -204,6 +175,54 @@ def build_run_data(rec: Recording, pv: dict, cv: dict, mode: str) -> tuple[RunDa
     _law(rd, ctl, ctl_idx[ctl_stamp >= t0], ctl_stamp[ctl_stamp >= t0], stamps, t0, ind)
     notes["law_samples"] = int(len(rd.law_arrays["t"]))
     return rd, notes
+
+
+def _kinematics(arm, q: np.ndarray, qd: np.ndarray, m: int):
+    """x_ee, σ(q) and σ̇ = A(q) q̇ per row (one evaluation of the arm's function for the three)."""
+    N, n = q.shape
+    x_ee, sigma, sigma_dot = np.empty((N, 2)), np.empty((N, m)), np.empty((N, m))
+    for i in range(N):
+        tips, sig, A = arm._eval(q[i])
+        x_ee[i] = tips[-2:]
+        sigma[i] = sig
+        sigma_dot[i] = A.reshape(m, n, order="F") @ qd[i]
+    return x_ee, sigma, sigma_dot
+
+
+def _contact(rec: Recording, stamps: np.ndarray, x_ee: np.ndarray, surface, c, m: int):
+    """The wrench recorded with each state (NaN where none was) and λ from it through the surface."""
+    N = len(stamps)
+    force = np.full((N, 2), np.nan)
+    w_stamps, w_first = np.unique(rec.wrench_t, return_index=True)
+    if w_stamps.size:
+        at = np.searchsorted(w_stamps, stamps).clip(0, w_stamps.size - 1)
+        found = w_stamps[at] == stamps
+        force[found] = rec.wrench_force[w_first[at[found]]]
+    lam = np.full((N, m), np.nan)
+    for i in np.flatnonzero(np.isfinite(force[:, 0])):
+        lam[i] = surface.lambda_from_force(x_ee[i], force[i], c)
+    return force, lam
+
+
+def _commands(rec: Recording, ctl, ctl_idx: np.ndarray, ctl_stamp: np.ndarray, stamps: np.ndarray, n: int):
+    """τ of the command that answered each state (the last one to its stamp), NaN where none did:
+    by the stamp in the commands' labels, or, without labels, the controller states' own τ."""
+    N = len(stamps)
+    tau = np.full((N, n), np.nan)
+    labelled = rec.cmd_answers >= 0
+    if labelled.any() and rec.cmd_tau.shape[1] >= n:
+        c_ans = rec.cmd_answers[labelled]
+        c_tau = rec.cmd_tau[labelled][:, :n]
+        last = {int(s): k for k, s in enumerate(c_ans)}
+        pos_in = np.searchsorted(stamps, np.fromiter(last, np.int64, len(last)))
+        for (s, k), j in zip(last.items(), pos_in):
+            if j < N and stamps[j] == s:
+                tau[j] = c_tau[k]
+    elif ctl_idx.size and ctl.column("tau").shape[1] >= n:
+        j = np.searchsorted(stamps, ctl_stamp).clip(0, N - 1)
+        hit = stamps[j] == ctl_stamp
+        tau[j[hit]] = ctl.column("tau")[ctl_idx[hit], :n]
+    return tau
 
 
 def _state_stamps(ctl) -> np.ndarray:
@@ -439,7 +458,7 @@ def report(bag: str | Path, out: str | Path, *, config: str | Path | None = None
     """Read, build, summarize, judge, print and write (module docstring); (summary, exit status).
     ``pv_cv``: the (plant, controller) values when the caller has them (the demo); ``problems``:
     what the caller already found (a process that failed), judged with the rest."""
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), _cpu_s()
     bag, out = Path(bag), Path(out)
     rec = read_bag(bag)
     t_read = time.perf_counter()
@@ -473,13 +492,21 @@ def report(bag: str | Path, out: str | Path, *, config: str | Path | None = None
     t_end = time.perf_counter()
     print(f"{prog}: {s.get('duration_s', 0.0):.1f} s of run ({sum(rec.counts.values())} messages) reported in "
           f"{t_end - t_start:.2f} s (read {t_read - t_start:.2f}, run data {t_build - t_read:.2f}, figures "
-          f"{t_rrd - t_fig:.2f}, rrd {t_end - t_rrd:.2f})")
+          f"{t_rrd - t_fig:.2f}, rrd {t_end - t_rrd:.2f}; CPU {_cpu_s() - cpu_start:.2f} s)")
     for w in warnings:
         print(f"{prog}: warning: {w}")
     print(f"{prog}: ok: {s['ok']}")
     if problems:
         print(f"{prog}: FAILED:\n  " + "\n  ".join(problems), file=sys.stderr)
     return s, (0 if not problems else 1)
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the rerun converter)."""
+    import resource
+
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                 resource.getrusage(resource.RUSAGE_CHILDREN)))
 
 
 def _print_summary(s: dict, mode: str) -> None:
