@@ -267,7 +267,7 @@ def test_pip_install_gives_the_ros_free_core(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
     env["PYTHONPATH"] = str(target)
     code = ("import sys, fjr_common.params, fjr_common.cdr, fjr_plant.simulator, fjr_control.controller, "
-            "fjr_control.sim; assert 'rclpy' not in sys.modules, 'rclpy imported'; "
+            "fjr_control.sim, fjr_control.report; assert 'rclpy' not in sys.modules, 'rclpy imported'; "
             "assert all(m.__file__.startswith(sys.argv[1]) for m in (fjr_plant.simulator, fjr_control.sim))")
     p = subprocess.run([sys.executable, "-c", code, str(target)], env=env, capture_output=True, text=True,
                        cwd=tmp_path)
@@ -275,3 +275,6 @@ def test_pip_install_gives_the_ros_free_core(tmp_path):
     p = subprocess.run([sys.executable, str(target / "bin" / "fjr-sim"), "--help"], env=env, capture_output=True,
                        text=True, cwd=tmp_path)
     assert p.returncode == 0 and "usage: fjr-sim" in p.stdout, p.stdout + p.stderr
+    p = subprocess.run([sys.executable, str(target / "bin" / "fjr-report"), "--help"], env=env, capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert p.returncode == 0 and "usage: fjr-report" in p.stdout, p.stdout + p.stderr
