@@ -65,6 +65,22 @@ def _blend_differs(t, ref, t_law, law) -> bool:
     return np.nanmax(np.abs(at - law), initial=0.0) > 1e-9
 
 
+def _head(rd: RunData, t_max: float) -> RunData:
+    """The rows up to t_max (and one past it), the law's too: what the time axis shows."""
+    t = rd["t"]
+    if not len(t) or t[-1] <= t_max:
+        return rd
+    head = RunData(rd.n, rd.m, 1, rd.meta)
+    k = min(int(np.searchsorted(t, t_max, side="right")) + 1, rd.size)
+    head.arrays = {name: a[:k] for name, a in rd.arrays.items()}
+    head.size = k
+    if rd.law_arrays:
+        lt = rd.law_arrays["t"][:, 0]
+        j = min(int(np.searchsorted(lt, t_max, side="right")) + 1, len(lt))
+        head.law_arrays = {name: a[:j] for name, a in rd.law_arrays.items()}
+    return head
+
+
 def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 120) -> list[Path]:
     """Write the five PNGs of ``run`` (a RunData or the path of its .npz) into ``out_dir``.
 
@@ -84,7 +100,7 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
     (blended) reference differs it is drawn dotted. Time axis 0 – ``t_max`` (10 s as in the
     paper; ``--t-max``).
     """
-    rd = run if isinstance(run, RunData) else RunData.load(run)
+    rd = _head(run if isinstance(run, RunData) else RunData.load(run), t_max)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     joints, rotors, ind = _names(rd)
@@ -96,7 +112,6 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
             ax.set_xlim(0.0, t_max)
             ax.grid(True, alpha=0.3)
         ax_list[-1].set_xlabel("time (s)")
-        fig.tight_layout()
         p = out / name
         fig.savefig(p, dpi=dpi)
         plt.close(fig)
@@ -106,7 +121,7 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
     for name, meas, ref, (t_law, law_ref), ylabel in (
             (FIGURES[0], rd["q2"], rd["q2d_task"], rd.law("q2d"), "angle (rad)"),
             (FIGURES[1], rd["q2dot"], rd["q2d_dot_task"], rd.law("q2d_dot"), "velocity (rad/s)")):
-        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+        fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
         sym = "q" if name == FIGURES[0] else "q̇"
         for i, j in enumerate(ind):
             ax.plot(t, meas[:, i], label=f"{sym}2 ({j})")
@@ -119,7 +134,7 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
         finish(fig, [ax], name)
 
     # Fig. 4: constraint force
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
     t_law, lamd = rd.law("lamd")
     for i in range(rd.m):
         ax.plot(t, rd["lam"][:, i], label=f"λ{'' if rd.m == 1 else i}")
@@ -132,7 +147,7 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
     finish(fig, [ax], FIGURES[2])
 
     # Fig. 5: torques
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
     for i, r in enumerate(rotors):
         ax.plot(t, rd["tau"][:, i], label=f"τ{i + 1} ({r})")
     _clip_start_transient(ax, t, rd["tau"])
@@ -142,7 +157,7 @@ def make_figures(run, out_dir: str | Path, *, t_max: float = 10.0, dpi: int = 12
     finish(fig, [ax], FIGURES[3])
 
     # Errors
-    fig, axes = plt.subplots(5, 1, figsize=(6.4, 9.0), sharex=True)
+    fig, axes = plt.subplots(5, 1, figsize=(6.4, 9.0), sharex=True, layout="constrained")
     e_p = rd["q2d_task"] - rd["q2"]
     e_lam = rd["lamd_task"] - rd["lam"]
     for i, j in enumerate(ind):

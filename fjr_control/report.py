@@ -435,13 +435,19 @@ def write_rrd(bag: Path, rd: RunData, path: Path, *, arm_every_n: int = 33) -> t
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
         conv, ours = Path(tmp) / "bag.rrd", Path(tmp) / "run.rrd"
         env = dict(os.environ, RERUN_LOG="warn")
-        p = subprocess.run([cli, "mcap", "convert", str(bag), "-o", str(conv), "--application-id", "fjr",
-                            "--recording-id", rid, "--timeline-type", "duration"],
-                           capture_output=True, text=True, env=env)
-        log_run(rd, ours, recording_id=rid, arm_every_n=arm_every_n)
-        if p.returncode != 0:
+        with open(Path(tmp) / "convert.log", "w+") as log:      # the converter runs beside log_run
+            p = subprocess.Popen([cli, "mcap", "convert", str(bag), "-o", str(conv), "--application-id", "fjr",
+                                  "--recording-id", rid, "--timeline-type", "duration"],
+                                 stdout=subprocess.DEVNULL, stderr=log, env=env)
+            try:
+                log_run(rd, ours, recording_id=rid, arm_every_n=arm_every_n)
+            finally:
+                code = p.wait()
+            log.seek(0)
+            err = log.read().strip()
+        if code != 0:
             shutil.move(ours, path)
-            return path, f"run data only (rerun mcap convert failed: {p.stderr.strip()[-200:]})"
+            return path, f"run data only (rerun mcap convert failed: {err[-200:]})"
         p = subprocess.run([cli, "rrd", "merge", str(conv), str(ours), "-o", str(path)],
                            capture_output=True, text=True, env=env)
         if p.returncode != 0:
