@@ -472,8 +472,10 @@ def report(bag: str | Path, out: str | Path, *, config: str | Path | None = None
         pv, cv, source = load_run_config(rec, config)
     else:
         (pv, cv), source = pv_cv, str(config)
-    ps = (stats or {}).get("plant")
-    mode = mode or (ps or {}).get("timing_mode") or pv["timing_mode"]
+    ps = (stats or {}).get("plant") or {}
+    mode, mode_from = ((mode, "given") if mode else (ps["timing_mode"], "the plant's stats") if ps.get("timing_mode")
+                       else (pv["timing_mode"], "the config's timing_mode; --mode to say otherwise"))
+    print(f"{prog}: {bag}: {mode} run ({mode_from}), config {source}")
     rd, notes = build_run_data(rec, pv, cv, mode)
     t_build = time.perf_counter()
     s = summarize(rd, rec, notes, mode, pv, stats, {"bag": str(bag), "config": source, **(extra or {})})
