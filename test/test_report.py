@@ -175,6 +175,7 @@ def test_rrd_holds_the_arm_and_every_series_at_full_rate(full_report):
 
 
 def test_decimated_bag_same_tracking_internals_at_the_lower_rate(demo, full_report, tmp_path):
+    from fjr_control.bag import read_bag
     from fjr_control.report import main
     from fjr_control.rundata import RunData
 
@@ -186,12 +187,15 @@ def test_decimated_bag_same_tracking_internals_at_the_lower_rate(demo, full_repo
     for key in TRACKING:
         assert s[key] == full[key], key
     assert s["ok"] and s["config"].endswith("(config.yaml)")
-    assert s["messages_recorded"]["controller_state"] < full["messages_recorded"]["controller_state"] / EVERY + 5
+    status = read_bag(demo["bag"]).controller.column("status")
+    every_nth = np.arange(len(status)) % EVERY == 0
+    answered = np.isin(status, (0, 4))
+    assert s["messages_recorded"]["controller_state"] == (every_nth | ~answered).sum() < len(status) / 2
     a = RunData.load(full_report["out"] / "tuned_lockstep.npz")
     b = RunData.load(tmp_path / "out" / "decimated.npz")
     ta, sa = a.law("s")
     tb, sb = b.law("s")
-    assert len(tb) == s["law_samples"] and len(ta) // EVERY <= len(tb) <= len(ta) // EVERY + 2
+    assert len(tb) == s["law_samples"] == (every_nth & answered).sum() and len(tb) < len(ta) / 5
     idx = np.searchsorted(ta, tb)
     assert np.array_equal(ta[idx], tb) and np.array_equal(sa[idx], sb)
     assert np.isfinite(b.law("V3")[1]).all() and np.isfinite(b.law("z2_tilde")[1]).all()
