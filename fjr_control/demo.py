@@ -138,10 +138,10 @@ def may_set_realtime(priority: int) -> tuple[bool, str]:
         subprocess.run(["true"], check=True, preexec_fn=lambda: os.sched_setscheduler(
             0, os.SCHED_FIFO, os.sched_param(priority)))
         return True, f"SCHED_FIFO {priority} allowed"
-    except (OSError, subprocess.SubprocessError) as e:
+    except (OSError, subprocess.SubprocessError):
         soft, _hard = resource.getrlimit(resource.RLIMIT_RTPRIO)
-        return False, f"SCHED_FIFO not allowed ({getattr(e, 'strerror', None) or e}; RLIMIT_RTPRIO {soft}, " \
-                      "not root, no CAP_SYS_NICE)"
+        return False, (f"SCHED_FIFO {priority} not allowed for this user: RLIMIT_RTPRIO {soft}, and neither root "
+                       "nor CAP_SYS_NICE")
 
 
 class Demo:
