@@ -2,7 +2,7 @@
 
 ``RunData`` holds preallocated arrays (one row per control sample) and metadata;
 ``save``/``load`` use ``.npz`` (arrays) — the metadata travels as a JSON string
-inside it. ``summary`` computes the figures of ``summary.json`` (issue #3 §4):
+inside it. ``summary`` computes the figures of ``summary.json``:
 
     mode, control_rate_hz, duration_s, and for the windows [0,10], [2,10], [5,10] s
     (clipped to the run): max_abs_position_error_rad, rms_position_error_rad,
