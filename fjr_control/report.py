@@ -41,9 +41,11 @@ BOUNDED_LAMBDA_N = 5.0
 JUDGE_AFTER_S = 2.0           # runs shorter than twice this are not judged for divergence (start transient)
 
 # Stats fields that only mean something in realtime (a lockstep summary leaves them out)
+# (lateness and on-time counts are against the wall clock's schedule, the recorder's lag compares
+# wall time with sim-time stamps; a lockstep loop has no deadline)
 REALTIME_ONLY = {"plant": ("states_on_time", "commands_answered_in_time", "late_ticks", "skipped_states",
-                           "lateness", "command_latency", "period"),
-                 "controller": ("deadline_misses", "answer_latency"),
+                           "lateness", "command_latency"),
+                 "controller": ("deadline_misses",),
                  "recorder": ("lag_receive_minus_stamp",)}
 STATS = ("plant", "controller", "recorder")
 
