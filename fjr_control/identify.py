@@ -149,41 +149,34 @@ class Recording:
 def read_bag_run_data(path: str | Path, config: str | Path) -> RunData:
     """RunData from a recorder's bag (MCAP) and the parameter file the run used.
 
-    The one place that reads bags: it calls the bag reader of :mod:`fjr_control.demo`
-    (``BagData``, ``build_run_data``), which needs the ``mcap``/``mcap_ros2`` packages and the
-    ROS part of fjr (not in a pip install of the core). Its ``tau`` is the controller's answer to
-    each state; where every state's ``joint_states`` carries the rotor joints' ``effort`` (the
-    torque in force at the end of the period that ended at that state: docs/interfaces.md), the
-    torque of period k is taken from state k + 1 instead — what the plant applied, safe torques
-    after a missed answer included — and the last state, whose period was not recorded, is
-    dropped."""
-    try:
-        from .demo import BagData, build_run_data
-        from .sim import load_config
-    except ImportError as e:
-        raise ParameterError(f"{path}: reading a bag needs the ROS build of fjr (colcon) and the mcap "
-                             f"packages: {e}") from None
+    The bag is read by the one bag reader (:func:`fjr_control.bag.read_bag`) and turned into run
+    data as ``fjr-report`` does (:func:`fjr_control.report.build_run_data`: one row per joint state
+    from the first answered one). Its ``tau`` is the controller's answer to each state; where every
+    state's ``joint_states`` carries the rotor joints' ``effort`` (the torque in force at the end of
+    the period that ended at that state: docs/interfaces.md), the torque of period k is taken from
+    state k + 1 instead — what the plant applied, safe torques after a missed answer included —
+    and the last state, whose period was not recorded, is dropped."""
+    from .bag import BagError, read_bag
+    from .report import ReportError, build_run_data
+    from .sim import load_config
+
     pv, cv = load_config(config)
     try:
-        bag = BagData(Path(path))
-        rd, _notes = build_run_data(bag, pv, cv, "ros2")
-    except ImportError as e:
-        raise ParameterError(f"{path}: reading a bag needs the mcap and mcap_ros2 packages: {e}") from None
-    except (OSError, ValueError, KeyError) as e:
+        rec = read_bag(path)
+        rd, _notes = build_run_data(rec, pv, cv, "ros2")
+    except (BagError, ReportError, OSError, ValueError, KeyError) as e:
         raise ParameterError(f"{path}: cannot read the bag: {e}") from None
-    if rd.size < 2 or not bag.state:
+    if rd.size < 2:
         raise ParameterError(f"{path}: the bag holds {rd.size} answered states")
-    stamps = [s for s in sorted(bag.js) if s >= min(bag.state)]       # build_run_data's rows
-    rotors = list(pv["rotor_joint_names"])
-    applied = []
-    for s in stamps[1:rd.size]:
-        eff = dict(zip(bag.js[s].name, bag.js[s].effort))
-        if len(stamps) != rd.size or not all(r in eff for r in rotors):
-            rd.meta["torque"] = "commanded (joint_states carry no rotor effort)"
-            return rd
-        applied.append([eff[r] for r in rotors])
+    _stamps, first = np.unique(rec.js_t, return_index=True)
+    rows = first[len(first) - rd.size:]                            # build_run_data's rows: the last rd.size
+    rotors = [rec.js_names.index(r) for r in pv["rotor_joint_names"]]
+    effort = rec.js_effort[rows][:, rotors]
+    if len(rows) != rd.size or not np.isfinite(effort).all():
+        rd.meta["torque"] = "commanded (joint_states carry no rotor effort)"
+        return rd
     rd.size -= 1
-    rd.arrays["tau"][:rd.size] = applied
+    rd.arrays["tau"][:rd.size] = effort[1:]
     rd.meta["torque"] = "applied (rotor effort of the next state's joint_states)"
     return rd
 

@@ -330,7 +330,8 @@ def test_pip_install_gives_the_ros_free_core(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
     env["PYTHONPATH"] = str(target)
     code = ("import sys, fjr_common.params, fjr_common.cdr, fjr_plant.simulator, fjr_control.controller, "
-            "fjr_control.sim, fjr_control.figures; assert 'rclpy' not in sys.modules, 'rclpy imported'; "
+            "fjr_control.sim, fjr_control.figures, fjr_control.report; "
+            "assert 'rclpy' not in sys.modules, 'rclpy imported'; "
             "assert all(m.__file__.startswith(sys.argv[1]) for m in (fjr_plant.simulator, fjr_control.sim)); "
             "import importlib.util as u; assert not any(u.find_spec(m) for m in ('rclpy', 'matplotlib', 'rerun'))")
     p = subprocess.run([str(bare), "-c", code, str(target)], env=env, capture_output=True, text=True,
