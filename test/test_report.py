@@ -73,8 +73,10 @@ def write_bag(src: Path, dst: Path, *, every: int = 1, config: Path | None = Non
                 if schema.name in extra:
                     old, new = extra[schema.name]
                     assert old in text
-                    text = text.replace(old, new, 1)
-                    if schema.name == "fjr/msg/ControllerState":
+                    added = "states_published" if "Constraint" in schema.name else "STATUS_STOPPED"
+                    if added not in text:             # a bag of the nodes before the decimating fields
+                        text = text.replace(old, new, 1)
+                    if schema.name == "fjr/msg/ControllerState" and "\nuint64 restarts\n" not in text:
                         head, sep, deps = text.partition("\n=====")
                         text = head.rstrip("\n") + "\nuint64 restarts\n" + sep + deps
                     encoders[channel.topic] = serialize_dynamic(schema.name, text)[schema.name]
@@ -90,7 +92,8 @@ def write_bag(src: Path, dst: Path, *, every: int = 1, config: Path | None = Non
                 if msg.sequence % every:
                     continue
                 fields = {f: getattr(msg, f) for f in msg.__slots__}
-                fields.update(sequence=kept["cs"], states_published=msg.sequence + 1)
+                fields.update(sequence=kept["cs"], states_published=getattr(msg, "states_published", msg.sequence + 1)
+                              or msg.sequence + 1)
                 kept["cs"] += 1
                 data = encoders[channel.topic](fields)
             elif schema.name == "fjr/msg/ControllerState":
