@@ -198,17 +198,20 @@ class JointStateReader:
         return ns, self._names, r.doubles(), r.doubles(), r.doubles()
 
 
-def parse_wrench_stamped(data: bytes) -> tuple[int, float, float, float]:
-    """(stamp ns, F_x, F_y, F_z) of geometry_msgs/WrenchStamped bytes."""
+def parse_wrench_stamped(data: bytes) -> tuple[int, bytes, float, float, float]:
+    """(stamp ns, header.frame_id as UTF-8 bytes, F_x, F_y, F_z) of geometry_msgs/WrenchStamped bytes.
+
+    The frame comes back undecoded (one small bytes object): a caller compares it with its
+    frames' ``str.encode()`` and decodes it only to name an unknown one."""
     r = _Reader(data)
     ns = r.stamp_ns()
-    r.string_bytes()
+    frame = r.string_bytes()
     r.align(8)
     if r.pos + 48 > len(data):
         raise CdrError("truncated wrench")
     fx, fy = _XY.unpack_from(data, r.pos)
     (fz,) = struct.unpack_from("<d", data, r.pos + 16)
-    return ns, fx, fy, fz
+    return ns, frame, fx, fy, fz
 
 
 def parse_float64_multiarray(data: bytes) -> tuple[str, np.ndarray]:

@@ -39,6 +39,9 @@ def _check(v: dict) -> None:
         want, what = size[CONTROLLER_SCHEMA.by_name[name].law]
         if len(v[name]) != want:
             raise ParameterError(f"parameter '{name}': needs {want} entries (one per {what})")
+    if v["wrench.sensor_frame"] and v["wrench.sensor_frame"] == v["wrench.base_frame"]:
+        raise ParameterError(f"parameter 'wrench.sensor_frame': '{v['wrench.sensor_frame']}' is also "
+                             "wrench.base_frame (a frame is either the base or the sensor)")
     if v["u"] > v["rho_max"]:
         raise ParameterError(f"parameter 'rho_max': {v['rho_max']} is below u = {v['u']}")
 
@@ -144,9 +147,29 @@ CONTROLLER_SCHEMA = Schema("controller", [
           "STALE, one ~/state message and a warning; no command is sent while stale (the plant or driver "
           "holds its own safe torque).", min=1e-3, max=60.0, unit="s"),
     Param("brake_damping", "double", 5.0, "b of the safe command.", min=0.0, max=1e6, unit="N·m·s/rad"),
+    Param("rate_hz", "double", 1000.0, "The expected control rate: the driver's state rate (the plant's "
+          "rate_hz). The measured period (median of recent stamp differences) is checked against it: more "
+          "than 10 % apart → WARN on /diagnostics and in the stats. Supported: 250 Hz – 2 kHz "
+          "(docs/interfaces.md); the gains do not change with it.", min=1.0, max=1e5, unit="Hz"),
     Param("joint_states_topic", "string", "joint_states", "Input: sensor_msgs/JointState."),
     Param("wrench_topic", "string", "contact_wrench", "Input: geometry_msgs/WrenchStamped (surface on EE)."),
     Param("command_topic", "string", "effort_controller/commands", "Output: std_msgs/Float64MultiArray."),
+    # the contact wrench's frame, bias and tool (docs/interfaces.md "The contact wrench")
+    Param("wrench.base_frame", "string", "base", "The wrench's header.frame_id when its force is in the base "
+          "frame (the plant's frame_id). An empty frame_id is taken as the base frame."),
+    Param("wrench.sensor_frame", "string", "", "The frame_id of a force sensor fixed to the last link (a wrist "
+          "F/T sensor): its force is rotated into the base frame by the measured angles, "
+          "Σq + wrench.sensor_angle. Empty = no sensor frame; a wrench in any other frame is refused."),
+    Param("wrench.sensor_angle", "double", 0.0, "The sensor frame's x axis relative to the last link "
+          "(counter-clockwise; 0 = along the link).", min=-10.0, max=10.0, unit="rad"),
+    Param("wrench.tool_mass", "double", 0.0, "Mass of a tool between the sensor and the contact: its weight "
+          "(0, −tool_mass·gravity) in the base frame is removed from the measured force.", min=0.0, max=1e3,
+          unit="kg"),
+    Param("wrench.tare", "bool", False, "Set true (at start or live) to tare the force sensor: the next "
+          "wrench.tare_samples wrenches (each with its joint state, off contact) give the force bias, "
+          "subtracted afterwards in the wrench's own frame. Meanwhile states are refused (the safe command); "
+          "then the law re-starts from the next state and the node sets this back to false."),
+    Param("wrench.tare_samples", "int", 100, "Wrenches averaged by a tare.", min=1, max=1_000_000),
     *loop_parameters(),
     Param("max_abs_joint_position", "double", 100.0, "Plausibility: a state with any |q_i| or |q_m,i| above "
           "this is refused (a finite but absurd value would poison the force filter and the rate limit).",
@@ -207,7 +230,7 @@ LIVE_PARAMETERS = frozenset(
      "state_timeout_s", "wrench_max_age_s", "max_abs_joint_position", "max_abs_joint_velocity",
      "max_abs_force", "max_stamp_step_s", "min_partition_condition", "max_constraint_residual",
      "restart_position_error", "restart_force_error", "restart_after_s", "max_saturated_s", "max_input_gap_s",
-     "supervisor_max_restarts", "supervisor_window_s"}
+     "supervisor_max_restarts", "supervisor_window_s", "wrench.tare", "wrench.tool_mass"}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith("reference.")}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith(("rigid_", "pdpi_"))})
 CONTROLLER_SCHEMA = CONTROLLER_SCHEMA.with_live(LIVE_PARAMETERS)

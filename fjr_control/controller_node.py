@@ -16,6 +16,7 @@ from __future__ import annotations
 import array
 import collections
 import math
+import statistics
 import sys
 import time
 
@@ -23,6 +24,7 @@ import casadi as cs
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -52,6 +54,9 @@ WAIT_LOG_S = 1.0              # a state waiting this long for its wrench is logg
 RESTART_STAMPS = 10           # a new time base is adopted only after this many strictly increasing refused stamps
 REALTIME_OBSERVE_EVERY_N = 10 # observe_every_n 0 (auto) without use_sim_time: ~/state every 10th answer
 RESTART_LOG_PERIOD_S = 1.0    # at most one WARN per this many seconds about re-starts
+RATE_TOLERANCE = 0.10         # measured period vs 1/rate_hz: more than this apart → WARN
+PERIOD_SAMPLES = 101          # stamp differences the measured period is the median of
+BASE, SENSOR, UNKNOWN = 0, 1, -1   # the wrench's frame
 
 OK = ControllerState.STATUS_OK
 REFUSED = ControllerState.STATUS_REFUSED
@@ -112,6 +117,8 @@ class ControllerNode(ManagedLoopNode):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag = diag.Diagnostics(self, "controller", self._health)
         self._diag_counts = (0, 0, 0)            # answered, refused, stale at the last report
+        self._period_dts: collections.deque = collections.deque(maxlen=PERIOD_SAMPLES)
+        self._tares = 0
         self.start_unmanaged()
 
     # -- lifecycle (docs/interfaces.md): configure builds, activate answers, deactivate falls silent
@@ -177,9 +184,19 @@ class ControllerNode(ManagedLoopNode):
         self._idx_q2 = np.zeros(k, dtype=np.intp)
         self._idx_qm = np.zeros(n, dtype=np.intp)
 
-        # Latest wrench: its force (F_x, F_y) and its stamp; λ is computed with the state it answers.
+        # Latest wrench: its force (F_x, F_y) in its own frame, the frame and its stamp; λ is computed
+        # with the state it answers (a sensor frame is rotated by that state's q).
         self._w_fx = self._w_fy = math.nan
         self._w_ns: int | None = None
+        self._w_frame = BASE
+        self._w_frame_raw = b""
+        self._frames = {v["wrench.base_frame"].encode(): BASE, b"": BASE}
+        if v["wrench.sensor_frame"]:
+            self._frames[v["wrench.sensor_frame"].encode()] = SENSOR
+        self._bias = np.zeros((2, 2))            # force bias per frame (BASE, SENSOR), from a tare
+        self._tare: list | None = None           # [frame, sum F_x, sum F_y, count] while taring
+        self._tares = 0
+        self._period_dts: collections.deque = collections.deque(maxlen=PERIOD_SAMPLES)
         self._synced = True                      # expect a wrench with each state's stamp
         self._pending: tuple[int, float] | None = None   # (stamp ns, arrival) awaiting its wrench
 
@@ -230,11 +247,16 @@ class ControllerNode(ManagedLoopNode):
         self.loop.subscribe(JointState, v["joint_states_topic"], self._on_joint_state, STATE_DEPTH, raw=True)
         self._js_reader = JointStateReader()   # both are taken raw and parsed in place (fjr_common/cdr.py)
         self._configured = True
+        if v["wrench.tare"]:
+            self._start_tare()
         self.get_logger().info(
             f"{n}-link controller, {v['constraint.kind']} constraint, joints {v['joint_names']} / "
             f"{v['rotor_joint_names']}, start blend {v['start.blend_time_s']:g} s, loop '{v['loop']}'; "
             f"{self.resolve_topic_name(v['joint_states_topic'])} + "
-            f"{self.resolve_topic_name(v['wrench_topic'])} → {self.resolve_topic_name(v['command_topic'])}")
+            f"{self.resolve_topic_name(v['wrench_topic'])} → {self.resolve_topic_name(v['command_topic'])}; "
+            f"rate {v['rate_hz']:g} Hz; wrench in '{v['wrench.base_frame']}'"
+            + (f" or '{v['wrench.sensor_frame']}' (on the last link at {v['wrench.sensor_angle']:g} rad)"
+               if v["wrench.sensor_frame"] else ""))
 
     # -- the loop ---------------------------------------------------------------------------
     def spin(self) -> None:
@@ -291,7 +313,9 @@ class ControllerNode(ManagedLoopNode):
         if not self._active or self.sup.stopped:
             return                               # inactive (lifecycle): taken, not used
         try:
-            self._w_ns, self._w_fx, self._w_fy, _ = parse_wrench_stamped(raw)
+            self._w_ns, frame, self._w_fx, self._w_fy, _ = parse_wrench_stamped(raw)
+            self._w_frame = self._frames.get(frame, UNKNOWN)
+            self._w_frame_raw = frame
         except CdrError as e:            # cannot come through a typed topic
             self.get_logger().error(f"malformed contact wrench bytes ({e}); ignored")
             return
@@ -380,11 +404,40 @@ class ControllerNode(ManagedLoopNode):
                                  f"(wrench_max_age_s {self.values['wrench_max_age_s']:g})")
                 return
         fx, fy = self._w_fx, self._w_fy
+        frame = self._w_frame
+        if frame == UNKNOWN:
+            self._refuse(ns, self._frame_reason())
+            return
         if not (abs(fx) <= self._max_force and abs(fy) <= self._max_force):   # also NaN
             self._refuse(ns, f"contact force F = ({fx}, {fy}) is non-finite or beyond max_abs_force "
                              f"{self._max_force:g} N")
             return
         sc = self.sc
+        # the force in the base frame: a sensor on the last link is rotated by its absolute angle
+        # φ = Σq + sensor_angle (relative joint angles, zero along +x, counter-clockwise); then the
+        # tare's bias (in the wrench's own frame) and the tool's weight W = (0, −m g) come off:
+        # F = R(φ) (F_measured − bias) − W
+        if frame == SENSOR:
+            phi = float(sc.q.sum()) + self._sensor_angle
+            c, s = math.cos(phi), math.sin(phi)
+        else:
+            c, s = 1.0, 0.0
+        if self._tare is not None:               # off contact: F_measured = R(φ)ᵀ W + bias
+            tare = self._tare
+            if tare[0] != frame:
+                tare[0], tare[1], tare[2], tare[3] = frame, 0.0, 0.0, 0
+            w = self._tool_weight                # bias = F_measured − Rᵀ W, Rᵀ (0, −w) = (−s w, −c w)
+            tare[1] += fx + s * w
+            tare[2] += fy + c * w
+            tare[3] += 1
+            self._refuse(ns, f"taring the force sensor ({tare[3]} of {self.values['wrench.tare_samples']} "
+                             "wrenches; keep the end effector off contact)")
+            if tare[3] >= self.values["wrench.tare_samples"]:
+                self._finish_tare()
+            return
+        bx, by = self._bias[frame]
+        fx, fy = fx - bx, fy - by
+        fx, fy = c * fx - s * fy, s * fx + c * fy + self._tool_weight
         # λ = (G Gᵀ)⁻¹ G F with G = ∂σ/∂x at x_ee(q), q the state's (already in sc.q)
         self._lam_q[:] = sc.q
         F = self._lam_F
@@ -435,8 +488,10 @@ class ControllerNode(ManagedLoopNode):
         self._publish_command(tau, ns)
         self._supervise(ns, tau)
         latency = time.perf_counter() - entry
-        if sc.dt > 0 and latency > sc.dt:
+        if latency > self._period:               # later than one period after its state's arrival
             self._deadline_misses += 1
+        if sc.dt > 0:
+            self._period_dts.append(sc.dt)
         compute = c1 - c0
         self._answered += 1
         self._compute_sum += compute
@@ -464,6 +519,42 @@ class ControllerNode(ManagedLoopNode):
         st.v3 = out["V3"].item(0)
         st.compute_time_s = compute
         self._publish_state(ns, SATURATED if saturated else OK)
+
+    def _frame_reason(self) -> str:
+        v = self.values
+        return (f"the contact wrench is in frame '{self._w_frame_raw.decode(errors='replace')}', neither the base "
+                f"frame '{v['wrench.base_frame']}' (wrench.base_frame) nor "
+                + (f"the sensor frame '{v['wrench.sensor_frame']}' (wrench.sensor_frame)" if v["wrench.sensor_frame"]
+                   else "a sensor frame (wrench.sensor_frame is not set)"))
+
+    def _start_tare(self) -> None:
+        self._tare = [BASE, 0.0, 0.0, 0]
+        self.get_logger().info(f"tare: averaging the next {self.values['wrench.tare_samples']} wrenches (each with "
+                               "its joint state); states are refused meanwhile — keep the end effector off contact")
+
+    def _finish_tare(self) -> None:
+        frame, sx, sy, count = self._tare
+        self._tare = None
+        self._bias[frame] = (sx / count, sy / count)
+        self._tares += 1
+        self.sc.reset()                          # the law starts again from the next state (start blend)
+        name = self.values["wrench.sensor_frame" if frame == SENSOR else "wrench.base_frame"]
+        self.get_logger().info(f"tare done: force bias ({self._bias[frame][0]:.6g}, {self._bias[frame][1]:.6g}) N "
+                               f"in '{name}' over {count} wrenches, subtracted from now on; the law starts at the "
+                               "next state")
+        self.set_parameters([Parameter("wrench.tare", Parameter.Type.BOOL, False)])
+
+    def measured_period_s(self) -> float | None:
+        """The median of the recent stamp differences of answered states (None before two)."""
+        return statistics.median(self._period_dts) if self._period_dts else None
+
+    def _rate_check(self) -> str | None:
+        """The measured period against 1/rate_hz: the disagreement, if more than RATE_TOLERANCE."""
+        measured = self.measured_period_s()
+        if measured is None or abs(measured - self._period) <= RATE_TOLERANCE * self._period:
+            return None
+        return (f"measured period {measured * 1e3:.4g} ms (median stamp difference) differs from 1/rate_hz = "
+                f"{self._period * 1e3:.4g} ms by more than {RATE_TOLERANCE:.0%}: set rate_hz to the driver's rate")
 
     def _supervise(self, ns: int, tau: np.ndarray) -> None:
         """After an answer: tracking lost or the torque held at its limit re-starts the law from the
@@ -597,6 +688,8 @@ class ControllerNode(ManagedLoopNode):
         elif changed:
             restart = any(k.startswith("reference.") for k in changed) and self.sc.started
             self._apply(new, restart=restart)
+            if changed.get("wrench.tare"):
+                self._start_tare()
             self.get_logger().info("parameters set between two control steps: "
                                    + ", ".join(f"{k} = {v}" for k, v in changed.items())
                                    + ("; a new reference: the law re-starts from the measured state (start blend "
@@ -636,6 +729,9 @@ class ControllerNode(ManagedLoopNode):
         self._meas_bound[:] = [P] * n + [V] * k + [P] * n + [V] * n + [np.inf] * m
         self._max_force = v["max_abs_force"]
         self._max_step_ns = round(v["max_stamp_step_s"] * 1e9)
+        self._period = 1.0 / v["rate_hz"]
+        self._sensor_angle = v["wrench.sensor_angle"]
+        self._tool_weight = v["wrench.tool_mass"] * v["gravity"]     # N, along −y of the base frame
 
     def _health(self):
         """/diagnostics: ERROR while stale or stopped by a check, WARN when states were refused
@@ -646,7 +742,9 @@ class ControllerNode(ManagedLoopNode):
         values = {"answered": answered, "refused": refused, "stale_events": stale,
                   "deadline_misses": self._deadline_misses, "restarts": self.sup.restarts if self.sup else 0,
                   "answered_last_s": answered - a0, "loop": self.values["loop"],
-                  "publish_failures": self._pub.failures}
+                  "publish_failures": self._pub.failures, "rate_hz": self.values["rate_hz"],
+                  "measured_period_ms": (self.measured_period_s() or math.nan) * 1e3,
+                  "tares": self._tares}
         if self.failure is not None:
             return diag.ERROR, f"stopped: {self.failure}", values
         if self.sup is not None and self.sup.stopped:
@@ -659,6 +757,9 @@ class ControllerNode(ManagedLoopNode):
             return diag.WARN, "waiting for the first joint state and wrench", values
         if refused > r0:
             return diag.WARN, f"{refused - r0} state(s) refused in the last second", values
+        rate = self._rate_check()
+        if rate is not None:
+            return diag.WARN, rate, values
         if rt_loop.realtime_dropped:
             return diag.WARN, "real-time priority dropped (SIGXCPU: the loop ran 0.5 s without blocking)", values
         return diag.OK, f"answering ({answered - a0} states in the last second)", values
@@ -681,7 +782,10 @@ class ControllerNode(ManagedLoopNode):
                 "observe_every_n": self._observe_every, "blas_threads": blas_threads(),
                 "compute_mean_us": self._compute_sum / self._answered * 1e6 if self._answered else None,
                 "compute_max_us": self._compute_max * 1e6, "answer_latency": pct,
-                "loop": self.values["loop"], "wakeups": self.loop.wakeups, "taken": self.loop.taken}
+                "loop": self.values["loop"], "wakeups": self.loop.wakeups, "taken": self.loop.taken,
+                "rate_hz": self.values["rate_hz"], "measured_period_s": self.measured_period_s(),
+                "rate_warning": self._rate_check(), "tares": self._tares,
+                "force_bias": {"base": self._bias[BASE].tolist(), "sensor": self._bias[SENSOR].tolist()}}
 
     def summary(self) -> str:
         mean = self._compute_sum / self._answered if self._answered else math.nan

@@ -73,8 +73,9 @@ def test_wrench_writer_and_parser():
     for frame in FRAMES:
         m.header.frame_id = frame
         m.wrench.force.x = math.nan
-        ns, fx, fy, fz = parse_wrench_stamped(serialize_message(m))
+        ns, got_frame, fx, fy, fz = parse_wrench_stamped(serialize_message(m))
         assert ns == 3_000_000_007 and math.isnan(fx) and fy == 1e-300 and fz == 0.0
+        assert got_frame == frame.encode() and got_frame.decode() == frame
 
 
 @pytest.mark.parametrize("label", ["", "answers 12.000000345", "x" * 37])
@@ -100,5 +101,9 @@ def test_truncated_bytes_are_refused():
     for cut in (3, 12, 20, len(raw) - 9):
         with pytest.raises(CdrError):
             JointStateReader().parse(raw[:cut])
+    wr = serialize_message(WrenchStamped())
+    for cut in (3, 12, len(wr) - 1):
+        with pytest.raises(CdrError):
+            parse_wrench_stamped(wr[:cut])
     with pytest.raises(CdrError):
         parse_float64_multiarray(encode_float64_multiarray(np.ones(3), "x")[:-8])

@@ -276,7 +276,7 @@ class Feeder:
         self.force = np.array(force, float)
 
     def send(self, ns, *, names=None, position=None, velocity=None, force=None, wrench=True,
-             wrench_delay=0.0, timeout=5.0):
+             wrench_delay=0.0, timeout=5.0, frame=""):
         n = 2
         x = self.x
         js = JointState()
@@ -287,6 +287,7 @@ class Feeder:
         before = len(self.st)
         wr = WrenchStamped()
         set_stamp(wr.header, ns)
+        wr.header.frame_id = frame
         f = self.force if force is None else force
         wr.wrench.force.x, wr.wrench.force.y = float(f[0]), float(f[1])
         if wrench and not wrench_delay:
