@@ -7,8 +7,8 @@
 # gravity along −y; q_m, q̇_m and τ on the link side of the gear (divide motor angles by the
 # ratio N, τ_motor = τ / N, J_m = N² J_motor); point masses at the link tips; λ > 0 presses.
 # The values below are the paper's two-link arm on the wall x = 1 m with config/tuned.yaml's
-# law, so the file runs as it is against the simulated plant (ros2 run fjr plant with the same
-# file); every number here is yours to replace.
+# law: the file runs as it is against examples/standin_driver.py (test/test_examples.py
+# checks that the loop converges); every number here is yours to replace.
 #
 # Section order matters: the controller's section first, the shared /** section last (rcl
 # keeps -p overrides under /** and applies sections in file order).

@@ -6,6 +6,7 @@ an unknown frame is refused naming the frame."""
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 
@@ -18,6 +19,7 @@ from fjr_plant.plant_config import build_plant
 from conftest import CONFIG
 
 rclpy = pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from fjr.msg import ControllerState
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
@@ -133,14 +135,30 @@ def test_sensor_frame_with_bias_and_tool_is_the_base_frame_loop(launch_node, pro
     assert "wrench.tare = False" in ctrl.stderr            # the node set its trigger back
 
 
-def test_a_wrench_in_an_unknown_frame_is_refused_naming_it(launch_node, probe):
-    feeder, ctrl = fed_controller(launch_node, probe, wrench__sensor_frame="ft_sensor", state_timeout_s=10.0)
+def test_a_wrench_in_an_unknown_frame_is_refused_naming_it(launch_node, probe, tmp_path):
+    """… and states at 1 kHz to a controller told rate_hz 500: WARN on /diagnostics, in the stats."""
+    diags = probe.subscribe(DiagnosticArray, "/diagnostics", depth=50)
+    stats = tmp_path / "stats.json"
+    feeder, ctrl = fed_controller(launch_node, probe, wrench__sensor_frame="ft_sensor", state_timeout_s=10.0,
+                                  rate_hz=500.0, stats_path=str(stats))
     st, _ = feeder.send(0)
     assert st.status in (ControllerState.STATUS_OK, ControllerState.STATUS_SATURATED) and st.refused_states == 0
     st, tau = feeder.send(1_000_000, frame="tool0")
     assert st.status == ControllerState.STATUS_REFUSED and st.refused_states == 1 and np.isfinite(tau).all()
     st, _ = feeder.send(2_000_000, frame="ft_sensor")     # the sensor frame: accepted (rotated)
     assert st.status in (ControllerState.STATUS_OK, ControllerState.STATUS_SATURATED) and st.refused_states == 1
+    for k in range(3, 8):
+        feeder.send(k * 1_000_000)
+    def rate_warn():
+        return [s for m in diags.msgs for s in m.status
+                if s.name == "fjr: /controller" and s.level == DiagnosticStatus.WARN and "measured period" in s.message]
+    assert probe.spin_until(lambda: rate_warn(), 10.0), [s.message for m in diags.msgs for s in m.status]
+    warn = rate_warn()[-1]
+    assert "1 ms" in warn.message and "1/rate_hz = 2 ms" in warn.message, warn.message
+    assert float({kv.key: kv.value for kv in warn.values}["measured_period_ms"]) == pytest.approx(1.0, abs=1e-9)
     assert ctrl.stop(signal.SIGINT) == 0
+    s = json.loads(stats.read_text())
+    assert s["rate_hz"] == 500.0 and s["measured_period_s"] == pytest.approx(1e-3, abs=1e-12)
+    assert "measured period" in s["rate_warning"]
     assert "frame 'tool0', neither the base frame 'base' (wrench.base_frame) nor the sensor frame 'ft_sensor'" \
         in ctrl.stderr, ctrl.log_tail()
