@@ -162,3 +162,34 @@ def test_a_wrench_in_an_unknown_frame_is_refused_naming_it(launch_node, probe, t
     assert "measured period" in s["rate_warning"]
     assert "frame 'tool0', neither the base frame 'base' (wrench.base_frame) nor the sensor frame 'ft_sensor'" \
         in ctrl.stderr, ctrl.log_tail()
+
+
+def test_a_live_tare_removes_a_bias(launch_node, probe):
+    """``wrench.tare`` set on a running controller: the next wrench.tare_samples states are refused
+    while the bias is averaged (off contact: the wrench is the bias alone); afterwards λ is the
+    contact force's again, to round-off, and the node has set its trigger back to false."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParameters
+
+    n_tare = 5
+    feeder, ctrl = fed_controller(launch_node, probe, wrench__tare_samples=n_tare, state_timeout_s=10.0)
+    OK = (ControllerState.STATUS_OK, ControllerState.STATUS_SATURATED)
+    st, _ = feeder.send(0)
+    assert st.status in OK
+    lam_true = st.lambda_measured[0]
+    assert lam_true == pytest.approx(-feeder.force[0], rel=1e-12)      # the wall: λ = −F_x
+    bias = np.array([0.7, -1.1])
+    req = SetParameters.Request(parameters=[Parameter(name="wrench.tare", value=ParameterValue(
+        type=ParameterType.PARAMETER_BOOL, bool_value=True))])
+    res = probe.call(SetParameters, "/controller/set_parameters", req)
+    assert res.results[0].successful, res.results[0].reason
+    for k in range(1, n_tare + 1):
+        st, tau = feeder.send(k * 1_000_000, force=bias)                # off contact: the bias alone
+        assert st.status == ControllerState.STATUS_REFUSED and st.refused_states == k and np.isfinite(tau).all()
+    st, _ = feeder.send((n_tare + 1) * 1_000_000, force=feeder.force + bias)
+    assert st.status in OK and st.refused_states == n_tare
+    assert st.lambda_measured[0] == pytest.approx(lam_true, abs=1e-12)
+    got = probe.call(GetParameters, "/controller/get_parameters", GetParameters.Request(names=["wrench.tare"]))
+    assert got.values[0].bool_value is False
+    assert ctrl.stop(signal.SIGINT) == 0
+    assert "tare done: force bias (0.7, -1.1) N in 'base' over 5 wrenches" in ctrl.stderr, ctrl.log_tail()
