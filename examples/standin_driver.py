@@ -24,7 +24,8 @@ machine, as the plant's lockstep — and ``timer`` runs on the wall clock at ``r
 applying the latest command (zero-order hold) as a real driver does. ``off_contact_periods``
 first holds the arm still with no contact force for that many periods (what the
 controller's tare, ``wrench.tare``, needs); ``steps`` > 0 ends the run after that many
-periods (exit 0). Every parameter is a ROS parameter of this node (``-p name:=value``).
+periods (exit 0); ``start_after_subscribers`` (timer) waits for that many subscribers of
+both topics before the first state. Every parameter is a ROS parameter of this node (``-p name:=value``).
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ class StandInDriver(Node):
             ("steps", 0),                        # periods to run (0 = until shut down)
             ("command_timeout_periods", 3),      # timer: periods without a command → safe torque
             ("brake_damping", 5.0),              # N·m·s/rad of the safe torque
+            ("start_after_subscribers", 0),      # timer: start once joint_states and contact_wrench have this many
         )}
         if p["timing"] not in ("lockstep", "timer"):
             raise ParameterError(f"standin_driver: parameter 'timing': '{p['timing']}' is not 'lockstep' or 'timer'")
@@ -77,12 +79,14 @@ class StandInDriver(Node):
         self.offset_ns = 0                       # stamps advance while the arm is held still
         self.held = p["off_contact_periods"]
         self.periods = 0
-        self.tau = np.zeros(self.n)              # the command in force
+        self.tau = np.zeros(self.n)              # the latest valid command
+        self.applied = np.zeros(self.n)          # the torque in force over the period that ended at the state
         self.quiet = 0                           # timer: periods since the last command
         self.js_pub = self.create_publisher(JointState, "joint_states", 10)
         self.wr_pub = self.create_publisher(WrenchStamped, "contact_wrench", 10)
         self.create_subscription(Float64MultiArray, "effort_controller/commands", self._on_command, 10)
         self.done = False
+        self.started = False                     # timer: state 0 published
         self._reoffer = None
         if p["timing"] == "lockstep":            # re-offer the state until the controller answers
             self._reoffer = self.create_timer(0.5, self._publish)
@@ -102,7 +106,7 @@ class StandInDriver(Node):
         js.name = self.names
         js.position = [float(x) for x in (*o.q, *o.qm)]
         js.velocity = [float(x) for x in (*o.qd, *o.qmd)]
-        js.effort = [float(x) for x in (*(self.K * (o.qm - o.q)), *self.tau)]
+        js.effort = [float(x) for x in (*(self.K * (o.qm - o.q)), *self.applied)]
         force = np.zeros(2) if self.held else np.asarray(o.force[:2], float)   # surface on the end effector
         wr = WrenchStamped()
         wr.header.stamp.sec, wr.header.stamp.nanosec = sec, nsec
@@ -128,6 +132,7 @@ class StandInDriver(Node):
             self.offset_ns += self.dt_ns
         else:
             self.sim.step(tau)
+        self.applied = np.array(tau, float)
         self.periods += 1
         if self.p["steps"] and self.periods >= self.p["steps"]:
             self.done = True
@@ -151,6 +156,14 @@ class StandInDriver(Node):
             self._advance(tau)
 
     def _on_tick(self) -> None:
+        want = self.p["start_after_subscribers"]
+        if not self.started and (self.js_pub.get_subscription_count() < want
+                                                      or self.wr_pub.get_subscription_count() < want):
+            return                               # not started: nobody listens yet
+        if not self.started:                     # the first tick publishes state 0, the next ones advance
+            self.started = True
+            self._publish()
+            return
         self.quiet += 1
         tau = self.tau if self.quiet <= self.p["command_timeout_periods"] else self._safe_torque()
         if not self.done:

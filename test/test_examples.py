@@ -99,3 +99,64 @@ def test_the_example_driver_closes_the_loop_with_the_template(launch_node, probe
           f"max|λ̃| {lam_err[late].max():.3g} N (start error {err_0:.3f} rad)")
     assert e_p[late].max() < 0.05 * err_0 and lam_err[late].max() < 0.5
     assert "periods, t =" in log.read_text()
+
+
+def test_the_example_driver_on_its_timer_without_a_controller_brakes_and_reports_in_its_frame(probe, ros_env,
+                                                                                               tmp_path):
+    """timing:=timer, nobody answering: states on the driver's clock, every stamp k·dt, its safe torque
+    after command_timeout_periods; each wrench has its state's stamp, the sensor's frame, and is
+    Rᵀ(φ)(F + W) + bias of that state (φ = Σq + sensor_angle) — the controller's convention inverted."""
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+
+    from fjr_plant.plant_config import build_plant
+
+    js = probe.subscribe(JointState, "joint_states", depth=1000)
+    wr = probe.subscribe(WrenchStamped, "contact_wrench", depth=1000)
+    steps = 200
+    drv, log = _driver(ros_env, tmp_path, "timing:=timer", "sensor_angle:=-0.3", "tool_mass:=0.5",
+                       "sensor_bias:=[0.25, 0.5]", f"steps:={steps}", "off_contact_periods:=0",
+                       "start_after_subscribers:=1")
+    try:
+        assert probe.spin_until(lambda: drv.poll() is not None, 120.0), log.read_text()[-3000:]
+        assert drv.returncode == 0, log.read_text()[-3000:]
+    finally:
+        if drv.poll() is None:
+            drv.send_signal(signal.SIGINT)
+            drv.wait(10)
+    assert probe.spin_until(lambda: len(js) > 0 and len(wr) >= len(js), 5.0)
+    stamp = lambda m: m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    states = {stamp(m): m for m in js.msgs}
+    assert all(k % 1_000_000 == 0 for k in states) and len(states) == len(js.msgs)
+    pv = PLANT_SCHEMA.validate(load_yaml_section(TEMPLATE, "plant"))
+    plant, g = build_plant(pv), pv["gravity"]
+    checked = 0
+    for w in wr.msgs:
+        s = states.get(stamp(w))
+        if s is None:
+            continue
+        assert w.header.frame_id == "ft_sensor"
+        q = np.array(s.position[:2])
+        # the contact force of that state: the plant model's, from the published state
+        x = np.concatenate([q, s.velocity[:2], s.position[2:], s.velocity[2:]])
+        plant.sim.x[:] = x
+        F = plant.sim.outputs().force[:2] + np.array([0.0, -0.5 * g])
+        phi = q.sum() - 0.3
+        c, si = math.cos(phi), math.sin(phi)
+        want = np.array([c * F[0] + si * F[1], -si * F[0] + c * F[1]]) + [0.25, 0.5]
+        np.testing.assert_allclose([w.wrench.force.x, w.wrench.force.y], want, rtol=0, atol=1e-9)
+        checked += 1
+    assert checked >= 0.9 * len(states) and len(states) >= 10, (checked, len(states))
+    # no command ever: after command_timeout_periods (3) the rotors brake, τ = K (q_m − q) − b q̇_m of the
+    # state the period started from (effort of a rotor joint: the torque over the period ending at the state)
+    ks = sorted(states)
+    K, b = np.asarray(pv["joint_stiffness"]), 5.0
+    braked = 0
+    for k0, k1 in zip(ks, ks[1:]):
+        if k1 - k0 != 1_000_000 or k1 < 5_000_000:
+            continue
+        s0, s1 = states[k0], states[k1]
+        brake = K * (np.array(s0.position[2:]) - np.array(s0.position[:2])) - b * np.array(s0.velocity[2:])
+        np.testing.assert_allclose(s1.effort[2:], brake, rtol=0, atol=1e-12)
+        braked += 1
+    assert braked >= 10
