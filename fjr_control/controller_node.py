@@ -538,6 +538,7 @@ class ControllerNode(ManagedLoopNode):
         self._bias[frame] = (sx / count, sy / count)
         self._tares += 1
         self.sc.reset()                          # the law starts again from the next state (start blend)
+        self.sup.reset()                         # and its supervision afresh, as at a re-activation
         name = self.values["wrench.sensor_frame" if frame == SENSOR else "wrench.base_frame"]
         self.get_logger().info(f"tare done: force bias ({self._bias[frame][0]:.6g}, {self._bias[frame][1]:.6g}) N "
                                f"in '{name}' over {count} wrenches, subtracted from now on; the law starts at the "
