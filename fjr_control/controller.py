@@ -198,8 +198,9 @@ class SampledController:
     With the angle observer on, ``q`` and ``qm`` are replaced by the estimates q̂, q̂_m
     inside :meth:`answer` (the views then hold the estimates).
 
-    The rate limit's interval is the shortest stamp difference seen (the control period):
-    after a gap the command may move as far as in one period, not rate × gap.
+    The rate limit's interval is the stamp difference, at most the control period (``period_s``,
+    the expected one; without it the median of the recent stamp differences): after a gap the
+    command may move as far as in one period, not rate × gap.
 
     ``τ_prev`` is the last command handed out — an answer or a safe command — so the
     rate limit also smooths the way back from a safe command. A non-finite τ is not
@@ -207,8 +208,9 @@ class SampledController:
     :meth:`safe`. Results are views into reused buffers.
     """
 
-    def __init__(self, ctrl: Controller):
+    def __init__(self, ctrl: Controller, period_s: float | None = None):
         self.ctrl = ctrl
+        self.period_s = period_s                  # the expected control period (rate_hz); None: measured
         n, m = ctrl.robot.n, ctrl.robot.m
         k = n - m
         self.n, self.m, self.k = n, m, k
@@ -325,10 +327,11 @@ class SampledController:
             self.dt = dt
             # the rate limit bounds the step between two commands: over a gap (a stalled plant, a
             # lost state) it allows what one control period allows, not rate × gap (ours); the
-            # period is the median of the recent stamp differences (one odd difference moves nothing)
+            # period is the expected one (rate_hz), else the median of the recent stamp differences
             recent = self._recent_dt
             recent.append(dt)
-            self._ctx_dt = min(dt, sorted(recent)[len(recent) // 2])
+            period = self.period_s if self.period_s is not None else sorted(recent)[len(recent) // 2]
+            self._ctx_dt = min(dt, period)
         self.last_ns = ns
         self.e_lam_in[:] = self.e_lam
         self.zeta_in[:] = self.zeta

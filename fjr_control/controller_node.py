@@ -153,7 +153,7 @@ class ControllerNode(ManagedLoopNode):
         """Build the law from the parameters, the messages, publishers and subscriptions."""
         v = self.values
         ctrl = self.ctrl = build_controller(v)
-        self.sc = SampledController(ctrl)
+        self.sc = SampledController(ctrl, period_s=1.0 / v["rate_hz"])   # the rate limit's period: the expected one
         robot = ctrl.robot
         n, m = robot.n, robot.m
         k = n - m

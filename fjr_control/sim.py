@@ -106,7 +106,7 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_per
     """
     plant, ctrl = _prepare(pv, cv, compiled)
     sim = plant.sim
-    sc = SampledController(ctrl)
+    sc = SampledController(ctrl, period_s=sim.dt)     # the expected period, as the node's rate_hz
     n, m = plant.n, plant.robot.m
     ind = plant.partition.independent
     dt = sim.dt
