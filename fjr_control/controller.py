@@ -138,8 +138,9 @@ def build_controller(v: dict, *, compiled: bool | None = None) -> Controller:
         base["Lambda_lambda"] = np.ones(robot.m)
     theta0 = layout.pack(**base)
     force_filter = function is None and v["force_measurement_filter_hz"] > 0   # X gains ζ (step1.py)
+    adaptation = function is None and v["adaptation"]      # X gains φ̂ (docs/adaptation.md)
     law = SmoothSlidingModeLaw(robot, part, theta0, nominal_parameters(v, robot), compiled=compiled,
-                               function=function, force_filter=force_filter)
+                               function=function, force_filter=force_filter, adaptation=adaptation)
     return Controller(v, robot, part, law, layout, base, np.asarray(v["torque_limit"], float),
                       np.asarray(v["torque_rate_limit"], float))
 
@@ -190,9 +191,11 @@ class SampledController:
     once), then calls :meth:`answer` with the state's stamp:
 
         first state:  check_force_orientation, Controller.start(X0), t0 = its stamp
+                      (φ̂ = φ0 with adaptation on)
         same stamp:   the same answer again (same e_λ, τ_prev and dt: a re-offered state)
         later stamp:  e_λ ← advance_filter(e_λ, λ̃_prev, dt),  dt = stamp difference
-                      (ζ ← advance_zeta(ζ, λ_prev, dt) with the force measurement filter)
+                      (ζ ← advance_zeta(ζ, λ_prev, dt) with the force measurement filter;
+                       φ̂ ← advance_phi_hat(φ̂, φ̂̇_prev, dt) with adaptation: ``phi_hat``)
         then          τ_raw = law(X, t − t0);  τ = limit(τ_raw, τ_prev, min dt so far)
 
     With the angle observer on, ``q`` and ``qm`` are replaced by the estimates q̂, q̂_m
@@ -212,11 +215,13 @@ class SampledController:
         n, m = ctrl.robot.n, ctrl.robot.m
         k = n - m
         self.n, self.m, self.k = n, m, k
-        X = self.X = np.zeros(3 * n + k + 2 * m + ctrl.law.n_zeta)
+        nz = ctrl.law.n_zeta
+        X = self.X = np.zeros(3 * n + k + 2 * m + nz + ctrl.law.n_phi)
         self.q, self.q2dot = X[:n], X[n:n + k]
         self.qm, self.qmd = X[n + k:2 * n + k], X[2 * n + k:3 * n + k]
         self.lam, self.e_lam_in = X[3 * n + k:3 * n + k + m], X[3 * n + k + m:3 * n + k + 2 * m]
-        self.zeta_in = X[3 * n + k + 2 * m:]      # force measurement filter (empty when off; step1.py)
+        self.zeta_in = X[3 * n + k + 2 * m:3 * n + k + 2 * m + nz]   # force measurement filter (empty when off)
+        self.phi_hat_in = X[3 * n + k + 2 * m + nz:]  # adapted link masses φ̂ (empty when off; docs/adaptation.md)
         self.X_measured = X[:3 * n + k + m]
         self._X_valid = np.zeros_like(X)          # X of the last answered state (safe command)
         self.tau = np.zeros(n)                    # the last answer (after limits)
@@ -277,6 +282,9 @@ class SampledController:
         self._lam_tilde = np.zeros(self.m)
         self.zeta = np.zeros(self.ctrl.law.n_zeta)
         self._lam_prev = np.zeros(self.m)
+        # the adapted masses (option adaptation): φ̂ at the last answer and its rate there (held over dt)
+        self.phi_hat = np.zeros(self.ctrl.law.n_phi)
+        self._phi_hat_dot = np.zeros(self.ctrl.law.n_phi)
         self._have_prev = False
         self._ctx_tau_prev: np.ndarray | None = None
         self._ctx_dt = 0.0
@@ -308,6 +316,10 @@ class SampledController:
             if self.zeta.size:                    # the force measurement filter starts at rest at λ(0)
                 self.zeta[:] = np.tile(self.lam, self.zeta.size // self.m)
                 self.zeta_in[:] = self.zeta
+            if self.phi_hat.size:                 # adaptation starts at the estimates φ0
+                self.phi_hat[:] = ctrl.robot.unpack(law.p0)["masses"]
+                self._phi_hat_dot[:] = 0.0
+                self.phi_hat_in[:] = self.phi_hat
             ctrl.start(self.X.copy(), 0.0)
             self.started = True
             self.t0_ns = ns
@@ -321,6 +333,8 @@ class SampledController:
             self.e_lam[:] = law.advance_filter(self.e_lam, self._lam_tilde, dt)
             if self.zeta.size:                    # λ of the previous state held over dt
                 self.zeta[:] = law.advance_zeta(self.zeta, self._lam_prev, dt)
+            if self.phi_hat.size:                 # the previous rate held over dt, then projected
+                self.phi_hat[:] = law.advance_phi_hat(self.phi_hat, self._phi_hat_dot, dt)
             self._ctx_tau_prev = self.tau_prev.copy() if self._have_prev else None
             self.dt = dt
             # the rate limit bounds the step between two commands: over a gap (a stalled plant, a
@@ -332,6 +346,7 @@ class SampledController:
         self.last_ns = ns
         self.e_lam_in[:] = self.e_lam
         self.zeta_in[:] = self.zeta
+        self.phi_hat_in[:] = self.phi_hat
         out = law.compute_X(self.X, (ns - self.t0_ns) / 1e9)
         tau = ctrl.limit(out["tau"], self._ctx_tau_prev, self._ctx_dt, self.tau)
         if not np.isfinite(tau).all():
@@ -339,6 +354,8 @@ class SampledController:
             return None
         self._lam_tilde[:] = out["lam_tilde"]
         self._lam_prev[:] = self.lam
+        if self.phi_hat.size:
+            self._phi_hat_dot[:] = out["phi_hat_dot"]
         self._X_valid[:] = self.X
         self.tau_prev[:] = tau
         self._have_prev = True

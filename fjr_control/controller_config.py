@@ -41,6 +41,13 @@ def _check(v: dict) -> None:
             raise ParameterError(f"parameter '{name}': needs {want} entries (one per {what})")
     if v["u"] > v["rho_max"]:
         raise ParameterError(f"parameter 'rho_max': {v['rho_max']} is below u = {v['u']}")
+    lo, hi, est = v["link_mass_min"], v["link_mass_max"], v["link_mass_estimates"]
+    for i, (a, b, e) in enumerate(zip(lo, hi, est)):
+        if a > b:
+            raise ParameterError(f"parameter 'link_mass_min': entry {i} ({a}) is above link_mass_max ({b})")
+        if v["adaptation"] and not a <= e <= b:
+            raise ParameterError(f"parameter 'link_mass_estimates': entry {i} ({e}) is outside the adaptation's "
+                                 f"bounds [link_mass_min, link_mass_max] = [{a}, {b}]")
 
 
 CONTROLLER_SCHEMA = Schema("controller", [
@@ -72,6 +79,17 @@ CONTROLLER_SCHEMA = Schema("controller", [
     _vec("dphi_bar", [0.3, 0.3], "Δφ̄ ≥ |Δφ| per link mass (paper: open).", "kg", 0.0, 1e6, law="link"),
     _vec("dN_bar", [1.0, 1.0], "ΔN̄ per joint (paper: open).", "", 0.0, 1e9, law="joint"),
     _vec("dw_bar", [1.0, 1.0], "Δw̄ per joint (paper: open).", "", 0.0, 1e9, law="joint"),
+    # online mass adaptation (ours; docs/adaptation.md): off = the paper's law, bit-identical
+    Param("adaptation", "bool", False, "Online link-mass adaptation (ours; docs/adaptation.md): the law's "
+          "estimate φ̂ starts at link_mass_estimates and follows φ̂̇ = Proj Γ Yᵀ T s, projected onto "
+          "[link_mass_min, link_mass_max]; φ̂ is part of X, so N0 and w0 include its rate exactly. "
+          "false = the fixed φ0 of the paper."),
+    _vec("adaptation_gain", [1.0, 1.0], "Γ, adaptation gain per link mass (diagonal; docs/adaptation.md).",
+         "kg²/(N·m·rad)", 0.0, 1e6, law="link"),
+    _vec("link_mass_min", [0.1, 0.1], "Lower bound of the projection of φ̂ (docs/adaptation.md).", "kg",
+         1e-3, 1e4, law="link"),
+    _vec("link_mass_max", [10.0, 10.0], "Upper bound of the projection of φ̂ (docs/adaptation.md).", "kg",
+         1e-3, 1e4, law="link"),
     Param("u", "double", 1.0, "ρ(t) = u + (ρ_max − u) tanh(v_ρ t / (ρ_max − u)): u (paper: open).",
           min=0.0, max=1e6, law="scalar"),
     Param("v_rho", "double", 2.0, "v_ρ, the initial slope of ρ (paper: open; ours: 2 — a fast ramp (20) raises ρ "

@@ -27,7 +27,7 @@ from fjr_plant.model import FlexibleJointRobot
 from .layout import LawLayout
 from .reduced import PaperFrame, Variables, force_filter_omega
 from .step1 import step1
-from .step2 import step2
+from .step2 import adaptation_rate, step2
 from .step3 import step3
 
 __all__ = ["build_law_function", "SmoothSlidingModeLaw", "OUTPUT_NAMES", "law_graph"]
@@ -36,12 +36,13 @@ OUTPUT_NAMES = ("tau", "e_lam_dot", "q2d", "q2d_dot", "lamd", "e_p", "e_p_dot", 
                 "z1_tilde", "z2_tilde", "rho", "V3", "z1d", "N0", "z2d", "w0", "phi1", "delta")
 
 
-def law_graph(robot: FlexibleJointRobot, part: Partition, force_filter: bool = False):
+def law_graph(robot: FlexibleJointRobot, part: Partition, force_filter: bool = False, adaptation: bool = False):
     """Symbols and step results (for tests that need intermediate expressions).
 
-    ``force_filter``: X carries the force measurement filter's states ζ (step1.py)."""
+    ``force_filter``: X carries the force measurement filter's states ζ (step1.py);
+    ``adaptation``: X carries the adapted link masses φ̂ last (docs/adaptation.md)."""
     layout = LawLayout(robot.n, robot.m)
-    X = Variables(robot.n, robot.m, force_filter)
+    X = Variables(robot.n, robot.m, force_filter, adaptation)
     theta = cs.SX.sym("theta", layout.size)
     p0 = cs.SX.sym("p0", robot.layout.size)
     th = layout.unpack(theta)
@@ -52,11 +53,14 @@ def law_graph(robot: FlexibleJointRobot, part: Partition, force_filter: bool = F
     return X, theta, p0, F, s1, s2, s3
 
 
-def build_law_function(robot: FlexibleJointRobot, part: Partition, force_filter: bool = False) -> cs.Function:
+def build_law_function(robot: FlexibleJointRobot, part: Partition, force_filter: bool = False,
+                       adaptation: bool = False) -> cs.Function:
     """The law as one CasADi Function (X, t, θ, p0) → OUTPUT_NAMES. N0 and w0 are exact Lie
     derivatives by forward-mode AD on the graph: no finite difference; once generated to C, no
-    graph building and no allocation per call."""
-    X, theta, p0, F, s1, s2, s3 = law_graph(robot, part, force_filter)
+    graph building and no allocation per call. With ``adaptation`` X ends with φ̂ and the function
+    has one more output, ``phi_hat_dot`` = Proj(Γ Yᵀ T s) (docs/adaptation.md); without it the
+    function is the paper's law exactly as before."""
+    X, theta, p0, F, s1, s2, s3 = law_graph(robot, part, force_filter, adaptation)
     Pt = F.P.T  # paper → ordinary
     outs = {
         "tau": Pt @ s3.tau, "e_lam_dot": s1.e_lam_dot, "q2d": s1.q2d, "q2d_dot": s1.q2d_dot,
@@ -65,8 +69,12 @@ def build_law_function(robot: FlexibleJointRobot, part: Partition, force_filter:
         "z1d": Pt @ s1.z1d, "N0": Pt @ s2.N0, "z2d": Pt @ s2.z2d, "w0": Pt @ s3.w0, "phi1": s1.phi1,
         "delta": Pt @ s3.delta,
     }
-    return cs.Function("fjr_law", [X.X, X.t, theta, p0], [cs.densify(outs[k]) for k in OUTPUT_NAMES],
-                       ["X", "t", "theta", "p0"], list(OUTPUT_NAMES))
+    names = list(OUTPUT_NAMES)
+    if adaptation:
+        outs["phi_hat_dot"] = adaptation_rate(s1, X.phi_hat, LawLayout(robot.n, robot.m).unpack(theta))
+        names.append("phi_hat_dot")
+    return cs.Function("fjr_law", [X.X, X.t, theta, p0], [cs.densify(outs[k]) for k in names],
+                       ["X", "t", "theta", "p0"], names)
 
 
 class SmoothSlidingModeLaw:
@@ -77,28 +85,31 @@ class SmoothSlidingModeLaw:
 
     The law's internal states: the force filter ``ė_λ = −α e_λ + Λ_λ λ̃`` and, with the option
     ``force_measurement_filter_hz`` > 0, the force measurement filter ζ (step1.py), appended to X.
-    Between samples :meth:`advance_filter` and :meth:`advance_zeta` advance them exactly.
+    Between samples :meth:`advance_filter` and :meth:`advance_zeta` advance them exactly. With
+    ``adaptation`` the adapted masses φ̂ end X; :meth:`advance_phi_hat` advances them.
     """
 
     def __init__(self, robot: FlexibleJointRobot, part: Partition, theta: np.ndarray, p0: np.ndarray,
                  *, compiled: bool | None = None, function: cs.Function | None = None,
-                 force_filter: bool = False):
+                 force_filter: bool = False, adaptation: bool = False):
         self.robot, self.part = robot, part
         self.n, self.m = robot.n, robot.m
         self.layout = LawLayout(self.n, self.m)
         # ``function``: another graph with the law's signature and outputs (baselines.py)
-        self.function = build_law_function(robot, part, force_filter) if function is None else function
+        self.function = (build_law_function(robot, part, force_filter, adaptation) if function is None
+                         else function)
         self._f = compile_function(self.function, compiled=compiled)
         self.set_parameters(theta, p0)
-        self.out = dict(zip(OUTPUT_NAMES, self._f.outputs))
+        self.out = dict(zip(self.function.name_out(), self._f.outputs))
         n, m = self.n, self.m
         k = n - m
         x = self._f.inputs[0]
         self._q, self._q2dot = x[:n], x[n:n + k]
         self._qm, self._qmdot = x[n + k:2 * n + k], x[2 * n + k:3 * n + k]
         self._lam, self._e_lam_in = x[3 * n + k:3 * n + k + m], x[3 * n + k + m:3 * n + k + 2 * m]
-        self.n_zeta = x.size - (3 * n + k + 2 * m)   # force measurement filter states (0: off)
-        self._zeta_in = x[3 * n + k + 2 * m:]
+        self.n_phi = n if adaptation else 0          # adapted link masses φ̂, last in X (0: off)
+        self.n_zeta = x.size - (3 * n + k + 2 * m) - self.n_phi   # force measurement filter states (0: off)
+        self._zeta_in = x[3 * n + k + 2 * m:3 * n + k + 2 * m + self.n_zeta]
         self._t = self._f.inputs[1]
         th = self.layout.unpack(self.theta)
         self._alpha = th["alpha"].copy()
@@ -120,6 +131,8 @@ class SmoothSlidingModeLaw:
         self._filter_h = None                     # advance_filter's coefficients for this h
         self._omega_f = np.full(self.m, float(force_filter_omega(th)[0]))
         self._zeta_by_h: dict = {}                # advance_zeta's (Φ, Γ) per row, by h
+        self._phi_min = th["link_mass_min"].copy()  # advance_phi_hat's box (adaptation)
+        self._phi_max = th["link_mass_max"].copy()
 
     def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float, zeta=None) -> dict:
         if self.n_zeta:
@@ -149,6 +162,13 @@ class SmoothSlidingModeLaw:
             self._gain = np.where(a > 0, -np.expm1(-a * h) / np.where(a > 0, a, 1.0), h) * self._Lambda_lambda
             self._filter_h = h
         return self._decay * e_lam + self._gain * lam_tilde
+
+    def advance_phi_hat(self, phi_hat: np.ndarray, rate: np.ndarray, h: float) -> np.ndarray:
+        """φ̂ over h with its rate held (zero-order hold, as λ̃ in advance_filter), then projected:
+        ``clip(φ̂ + h Proj(Γ ξ), link_mass_min, link_mass_max)`` (docs/adaptation.md). ``rate`` is the
+        law's ``phi_hat_dot`` at the previous sample (already zero where a bound stops it); the
+        clip keeps φ̂ in its box whatever h and the noise: the discrete form of the projection."""
+        return np.clip(phi_hat + h * rate, self._phi_min, self._phi_max)
 
     def advance_zeta(self, zeta: np.ndarray, lam: np.ndarray, h: float) -> np.ndarray:
         """Exact ZOH advance of the force measurement filter (λ held over h; step1.py).

@@ -2,7 +2,8 @@
 
 :class:`Variables` holds the symbols of ``X = (q, q̇2, q_m, q̇_m, λ, e_λ)`` (docs/law.md §5)
 and t, with the force measurement filter's states ζ appended when that option is on
-(:func:`force_filter_rhs`). :class:`PaperFrame` builds every model quantity in the paper's
+(:func:`force_filter_rhs`), and the adapted link masses φ̂ when adaptation is on
+(docs/adaptation.md). :class:`PaperFrame` builds every model quantity in the paper's
 order ``q_p = P q`` (dependent joints first) from the nominal model (estimates φ0, nominal K,
 J_m0): ``A = [A1 A2]``, Ω', J, T, Ṫ (§2.1, Facts 1–4), M, C, G, B, z1 and the reduced
 dynamics (6). The equation listing and the nominal vector field f0 along which N0 and w0 are
@@ -48,7 +49,7 @@ class Variables:
     velocities, ``λ`` the measured constraint force, ``e_λ`` the force filter state.
     """
 
-    def __init__(self, n: int, m: int, force_filter: bool = False):
+    def __init__(self, n: int, m: int, force_filter: bool = False, adaptation: bool = False):
         k = n - m
         self.n, self.m, self.k = n, m, k
         self.q = cs.SX.sym("q", n)
@@ -64,6 +65,11 @@ class Variables:
         self.zeta = cs.SX.sym("zeta", FORCE_FILTER_ORDER * m) if force_filter else None
         if force_filter:
             parts.append(self.zeta)
+        # the adapted link masses φ̂ (option adaptation; docs/adaptation.md), n entries appended last:
+        # in X, so that N0 = L_f0 z1d and w0 = L_f0 z2d carry φ̂'s rate exactly (step2.py, nominal_field)
+        self.phi_hat = cs.SX.sym("phi_hat", n) if adaptation else None
+        if adaptation:
+            parts.append(self.phi_hat)
         self.X = cs.vertcat(*parts)
 
     def lam_used(self):
@@ -87,6 +93,11 @@ class PaperFrame:
 
     def __init__(self, robot: FlexibleJointRobot, part: Partition, X: Variables, p0):
         n, m = robot.n, robot.m
+        if X.phi_hat is not None:
+            # adaptation (docs/adaptation.md): the nominal model is the model at the current estimate
+            # φ̂ (a state in X), not at the fixed φ0 of p0; every quantity below then follows φ̂
+            ms = robot.layout.masses
+            p0 = cs.vertcat(p0[:ms.start], X.phi_hat, p0[ms.stop:])
         self.robot, self.part, self.X, self.p0 = robot, part, X, p0
         P = cs.DM(part.P)
         self.P = P

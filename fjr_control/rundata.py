@@ -33,6 +33,7 @@ FIELDS = {
     "tau_raw": "n", "tau": "n",
     "x_ee": 2, "force": 2, "sigma": "m", "sigma_dot": "m",
     "compute_time_s": 1,
+    "phi_hat": "n",        # the adapted link masses (option adaptation; NaN when off)
 }
 
 WINDOWS = ((0.0, 10.0), (2.0, 10.0), (5.0, 10.0))

@@ -134,6 +134,8 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_per
         if tau is None:
             raise FloatingPointError(f"non-finite torque at t = {o.t:.4f} s ({sc.reason})")
         _record(rd, task, ind, o, sc.out, sc.e_lam, tau, (c1 - c0) * 1e-9)
+        if sc.phi_hat.size:                       # adaptation on: φ̂ used at this sample
+            rd.arrays["phi_hat"][rd.size - 1] = sc.phi_hat
         if k == steps:
             break
         if delay_periods or answer_every > 1:

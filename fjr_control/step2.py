@@ -20,7 +20,21 @@ from .reduced import PaperFrame, force_filter_omega, force_filter_rhs
 from .reference import blend_weight
 from .step1 import Step1
 
-__all__ = ["Step2", "step2", "lie_derivative", "nominal_field"]
+__all__ = ["Step2", "step2", "lie_derivative", "nominal_field", "adaptation_rate"]
+
+
+def adaptation_rate(s1: Step1, phi_hat, th: dict):
+    """φ̂̇ = Proj(Γ ξ), ξ = Yᵀ T s (option adaptation, ours; docs/adaptation.md).
+
+    The error signal that multiplies the regressor is T s: in V̇1 the mass error appears as
+    sᵀ Tᵀ Y Δφ = ξᵀ Δφ (Δφ = φ − φ̂), and ½ Δφᵀ Γ⁻¹ Δφ contributes −Δφᵀ Γ⁻¹ φ̂̇, so Γ ξ cancels it.
+    Projection onto the box [link_mass_min, link_mass_max]: a component at or beyond a bound whose
+    rate points outward is stopped (then −Δφᵀ Γ⁻¹ φ̂̇ ≥ −Δφᵀ ξ for any true φ in the box: V̇ only
+    gains a non-positive term). It is the same ξ as in φ1's tanh (step1.py)."""
+    rate = th["adaptation_gain"] * s1.xi
+    out_hi = cs.logic_and(phi_hat >= th["link_mass_max"], rate > 0)
+    out_lo = cs.logic_and(phi_hat <= th["link_mass_min"], rate < 0)
+    return cs.if_else(cs.logic_or(out_hi, out_lo), 0, rate)
 
 
 def nominal_field(F: PaperFrame, s1: Step1, th: dict):
@@ -46,6 +60,8 @@ def nominal_field(F: PaperFrame, s1: Step1, th: dict):
              s1.e_lam_dot]                         # force filter
     if X.zeta is not None:                         # force measurement filter (step1.py): exact
         parts.append(force_filter_rhs(force_filter_omega(th), X.lam, X.zeta, m))
+    if X.phi_hat is not None:                      # adaptation (docs/adaptation.md): φ̂'s own law, exact
+        parts.append(adaptation_rate(s1, X.phi_hat, th))
     return cs.vertcat(*parts)
 
 
