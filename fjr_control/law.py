@@ -134,9 +134,11 @@ class SmoothSlidingModeLaw:
         self._phi_min = th["link_mass_min"].copy()  # advance_phi_hat's box (adaptation)
         self._phi_max = th["link_mass_max"].copy()
 
-    def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float, zeta=None) -> dict:
+    def compute(self, q, q2dot, qm, qmdot, lam, e_lam, t: float, zeta=None, phi_hat=None) -> dict:
         if self.n_zeta:
             self._zeta_in[:] = zeta
+        if self.n_phi:
+            self._f.inputs[0][-self.n_phi:] = phi_hat
         self._q[:] = q
         self._q2dot[:] = q2dot
         self._qm[:] = qm

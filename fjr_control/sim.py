@@ -155,39 +155,43 @@ def run_sampled(pv: dict, cv: dict, duration: float, *, compiled=None, delay_per
 def build_closed_loop(plant: Plant, ctrl: Controller, substeps: int) -> cs.Function:
     """One control period of the continuous-time closed loop (law inside every RK4 stage).
 
-    State ``xc = (x, e_λ, ζ)`` (ζ: the force measurement filter, empty when off); returns xc
-    after ``substeps`` RK4 steps with projection. The angle observer (a sampled-loop device,
+    State ``xc = (x, e_λ, ζ, φ̂)`` (ζ: the force measurement filter, φ̂: the adapted masses,
+    each empty when its option is off); returns xc after ``substeps`` RK4 steps with projection
+    (φ̂ clipped to its box after each, the projection of docs/adaptation.md). The angle observer (a sampled-loop device,
     for noisy angles) is not part of this loop: its measurements are exact.
     """
     robot = plant.robot
     n, m = robot.n, robot.m
     nz = ctrl.law.n_zeta                          # force measurement filter states (0: off)
+    nph = ctrl.law.n_phi                          # adapted link masses (0: off)
     ind = plant.partition.independent
     ode = build_ode(robot)
     proj = build_projection(robot)
     lam_f = build_outputs(robot)
-    xc = cs.SX.sym("xc", 4 * n + m + nz)
+    xc = cs.SX.sym("xc", 4 * n + m + nz + nph)
     t = cs.SX.sym("t")
     dist = cs.SX.sym("dist", 4 * n)
     p = cs.SX.sym("p", robot.layout.size)
     theta = cs.SX.sym("theta", ctrl.layout.size)
     p0 = cs.SX.sym("p0", robot.layout.size)
     lim = cs.SX.sym("lim", n)
-    x, e_lam, zeta = xc[:4 * n], xc[4 * n:4 * n + m], xc[4 * n + m:]
+    x, e_lam, zeta = xc[:4 * n], xc[4 * n:4 * n + m], xc[4 * n + m:4 * n + m + nz]
     q, qd, qm, qmd = (x[i * n:(i + 1) * n] for i in range(4))
     lam = lam_f(x, p)[0]
-    X = cs.vertcat(q, qd[ind], qm, qmd, lam, e_lam, zeta)
+    X = cs.vertcat(q, qd[ind], qm, qmd, lam, e_lam, zeta, xc[4 * n + m + nz:])
     law_out = ctrl.law.function(X, t, theta, p0)
     tau = cs.fmin(cs.fmax(law_out[OUTPUT_NAMES.index("tau")], -lim), lim)
     e_lam_dot = law_out[OUTPUT_NAMES.index("e_lam_dot")]
     parts = [ode(x, t, tau, dist, p)[0], e_lam_dot]
     if nz:
         parts.append(force_filter_rhs(force_filter_omega(ctrl.layout.unpack(theta)), lam, zeta, m))
+    if nph:                                       # φ̂̇ = Proj Γ Yᵀ T s, the law's own output
+        parts.append(law_out[ctrl.law.function.name_out().index("phi_hat_dot")])
     rhs = cs.Function("fjr_cl_rhs", [xc, t, dist, p, theta, p0, lim], [cs.vertcat(*parts)])
     names = ("dist", "p", "theta", "p0", "lim")
     args = (dist, p, theta, p0, lim)
     # MX wrapper so generated C calls rhs four times instead of inlining it
-    XC = cs.MX.sym("xc", 4 * n + m + nz)
+    XC = cs.MX.sym("xc", 4 * n + m + nz + nph)
     T = cs.MX.sym("t")
     H = cs.MX.sym("h")
     A_ = [cs.MX.sym(nm, a.shape[0]) for nm, a in zip(names, args)]
@@ -197,10 +201,15 @@ def build_closed_loop(plant: Plant, ctrl: Controller, substeps: int) -> cs.Funct
     k3 = rhs_mx(XC + 0.5 * H * k2, T + 0.5 * H)
     k4 = rhs_mx(XC + H * k3, T + H)
     xn = XC + (H / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-    xn = cs.vertcat(proj(xn[:4 * n], A_[1]), xn[4 * n:])
+    if nph:
+        th = ctrl.layout.unpack(A_[2])
+        xn = cs.vertcat(proj(xn[:4 * n], A_[1]), xn[4 * n:-nph],
+                        cs.fmin(cs.fmax(xn[-nph:], th["link_mass_min"]), th["link_mass_max"]))
+    else:
+        xn = cs.vertcat(proj(xn[:4 * n], A_[1]), xn[4 * n:])
     sub = cs.Function("fjr_cl_substep", [XC, T, *A_, H], [xn, T + H])
     acc = sub.mapaccum("fjr_cl_acc", substeps, 2)
-    XC0, T0, DT = cs.MX.sym("xc", 4 * n + m + nz), cs.MX.sym("t"), cs.MX.sym("dt")
+    XC0, T0, DT = cs.MX.sym("xc", 4 * n + m + nz + nph), cs.MX.sym("t"), cs.MX.sym("dt")
     B = [cs.MX.sym(nm, a.shape[0]) for nm, a in zip(names, args)]
     xs, _ = acc(XC0, T0, *[cs.repmat(b, 1, substeps) for b in B], cs.repmat(DT / substeps, 1, substeps))
     return cs.Function("fjr_closed_loop", [XC0, T0, *B, DT], [xs[:, -1]])
@@ -225,7 +234,8 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
     o = sim.outputs()
     nz = law.n_zeta
     zeta0 = np.tile(o.lam, nz // m) if nz else np.zeros(0)    # the force measurement filter at rest at λ(0)
-    ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, np.zeros(m), zeta0]), o.t)
+    phi0 = ctrl.robot.unpack(law.p0)["masses"][:law.n_phi]   # adaptation starts at φ0 (empty when off)
+    ctrl.start(np.concatenate([o.q, o.qd[ind], o.qm, o.qmd, o.lam, np.zeros(m), zeta0, phi0]), o.t)
     cl = compile_function(build_closed_loop(plant, ctrl, substeps), compiled=compiled)
     cl.inputs[2][:] = sim.dist
     cl.inputs[3][:] = sim.p
@@ -235,7 +245,7 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
     cl.inputs[7][0] = dt
     rd = RunData(n, m, steps + 1, _meta(plant, ctrl, "continuous"))
     task = _Task(cv)
-    xc = np.concatenate([sim.x, np.zeros(m), zeta0])
+    xc = np.concatenate([sim.x, np.zeros(m), zeta0, phi0])
     tau = np.zeros(n)
     t_wall = time.perf_counter()
     for k in range(steps + 1):
@@ -244,11 +254,14 @@ def run_continuous(pv: dict, cv: dict, duration: float, *, substeps: int = 50, c
         sim.t = t
         o = sim.outputs()
         e_lam = xc[4 * n:4 * n + m]
-        out = law.compute(o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam, t, zeta=xc[4 * n + m:])
+        out = law.compute(o.q, o.qd[ind], o.qm, o.qmd, o.lam, e_lam, t, zeta=xc[4 * n + m:4 * n + m + nz],
+                          phi_hat=xc[4 * n + m + nz:])
         np.clip(out["tau"], -ctrl.torque_limit, ctrl.torque_limit, out=tau)
         if not np.all(np.isfinite(xc)):
             raise FloatingPointError(f"non-finite state at t = {t:.4f} s")
         _record(rd, task, ind, o, out, e_lam, tau, np.nan)
+        if law.n_phi:
+            rd.arrays["phi_hat"][rd.size - 1] = xc[4 * n + m + nz:]
         if k == steps:
             break
         cl.inputs[0][:] = xc

@@ -33,6 +33,9 @@ float64[] z2_tilde
 float64 rho
 # composite Lyapunov function V3 (docs/law.md §6 weighting)
 float64 v3
+# the law's link-mass estimate (kg, link order): the adapted phi_hat with the option adaptation
+# (docs/adaptation.md), else empty
+float64[] phi_hat
 # law output before limits, and the torque actually commanded (N*m), rotor order
 float64[] tau_raw
 float64[] tau
