@@ -92,7 +92,7 @@ def step1(F: PaperFrame, th: dict) -> Step1:
     Y = F.regressor(v, a)
     xi = Y.T @ (F.T @ s)                       # (Y^T T s)_i = Σ_jk s_j (T^T)_jk Y_ki
     phi1 = (th["dphi_bar"] + th["eta1"]) * cs.tanh(rho * xi)     # φ1_i = (Δφ̄_i + η1_i) tanh(ρ (Y^T T s)_i)
-    phi0 = F.robot.unpack(F.p0)["masses"]
+    phi0 = F.robot.unpack(F.p0)["masses"]     # φ0; with the option adaptation the state φ̂ (reduced.PaperFrame)
     z1d = Y @ (phi0 + phi1) + F.B - F.A.T @ lam + F.Tinv_T() @ (th["psi"] * s)   # (7)
     # start blend (reference.py; ours) of z̃1: without it a 20 % mass error alone left z̃1(0) ≈ 3.7 and
     # ≈ 1.9·10³ N·m at t = 0 even on a blended reference
