@@ -17,6 +17,10 @@ What is checked, each against an independent reference:
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import casadi as cs
@@ -29,6 +33,7 @@ from fjr_control.controller import build_controller, check_force_orientation
 from fjr_control.controller_config import CONTROLLER_SCHEMA
 from fjr_control.law import law_graph
 from fjr_control.reference import blend_weight
+from fjr_control.step2 import adaptation_rate
 from fjr_plant.plant_config import build_plant
 
 REPO = Path(__file__).resolve().parents[1]
@@ -58,9 +63,6 @@ rd.save(sys.argv[2])
 def test_off_is_bit_identical_to_the_law_before_adaptation(tmp_path):
     # the reference is the code itself before the option: the ROS-free packages of commit
     # BEFORE_ADAPTATION, extracted from git and run in a separate process on the same config
-    import shutil
-    import subprocess
-    import sys
     if shutil.which("git") is None:
         pytest.skip("git not available")
     probe = subprocess.run(["git", "-C", str(REPO), "cat-file", "-e", BEFORE_ADAPTATION + "^{commit}"],
@@ -72,7 +74,7 @@ def test_off_is_bit_identical_to_the_law_before_adaptation(tmp_path):
     arch = subprocess.run(["git", "-C", str(REPO), "archive", BEFORE_ADAPTATION, "fjr_control", "fjr_plant",
                            "fjr_common"], capture_output=True, check=True).stdout
     subprocess.run(["tar", "-x", "-C", str(old)], input=arch, check=True)
-    env = dict(__import__("os").environ, PYTHONPATH=f"{old}:" + __import__("os").environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=f"{old}:" + os.environ.get("PYTHONPATH", ""))
     ref = tmp_path / "before.npz"
     duration = 3.0
     subprocess.run([sys.executable, "-c", _RUN_BEFORE, str(TUNED), str(ref), str(duration)], env=env,
@@ -81,6 +83,7 @@ def test_off_is_bit_identical_to_the_law_before_adaptation(tmp_path):
     assert cv["adaptation"] is False
     rd, _ = sim.run_sampled(pv, cv, duration)
     before = np.load(ref)
+    assert "phi_hat" not in before.files                 # it was the code before the option that ran
     compared = [k for k in before.files if k not in ("compute_time_s", "__meta__")]
     assert "tau" in compared and "V3" in compared
     for k in compared:
@@ -108,7 +111,6 @@ def _along_run(rd, pv, cv):
     law = ctrl.law
     X, theta, p0, F, s1, s2, s3 = law_graph(ctrl.robot, ctrl.partition, adaptation=True)
     th = law.layout.unpack(theta)
-    from fjr_control.step2 import adaptation_rate
     names = ("z1d", "z2d", "N0", "w0", "xi", "phi1", "T", "s", "z1t", "z2t", "rho", "delta", "E", "Mbar", "b",
              "phd")
     exprs = (s1.z1d, s2.z2d, s2.N0, s3.w0, s1.xi, s1.phi1, cs.vec(F.T), s1.s, s2.z1_tilde, s3.z2_tilde,
