@@ -38,6 +38,7 @@ FIELDS = {
     "tau_raw": "n", "tau": "n",
     "x_ee": 2, "force": 2, "sigma": "m", "sigma_dot": "m",
     "compute_time_s": 1,
+    "phi_hat": "n",        # the adapted link masses (option adaptation; NaN when off)
 }
 
 # The law's own outputs, as the controller reports them (its state message)
