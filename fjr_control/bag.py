@@ -464,7 +464,7 @@ def read_bag(path: str | Path) -> Recording:
                         js_vel.append(vel)
                         js_eff.append(eff if len(eff) == len(rec.js_names) else np.full(len(rec.js_names), np.nan))
                     elif kind == "contact_wrench":
-                        ns, fx, fy, _fz = parse_wrench_stamped(data)
+                        ns, _frame, fx, fy, _fz = parse_wrench_stamped(data)
                         w_t.append(ns)
                         w_f.append((fx, fy))
                     elif kind == "commands":

@@ -224,7 +224,8 @@ class ControllerNode(ManagedLoopNode):
         st = self._st = ControllerState()
         self._st_stamp, self._st_state_stamp = st.header.stamp, st.state_stamp
         sizes = dict(q2d=k, q2d_dot=k, e_p=k, e_p_dot=k, lambda_d=m, lambda_measured=m, lambda_tilde=m,
-                     e_lambda=m, s=n, z1_tilde=n, z2_tilde=n, tau_raw=n, tau=n)
+                     e_lambda=m, s=n, z1_tilde=n, z2_tilde=n, tau_raw=n, tau=n,
+                     phi_hat=self.sc.phi_hat.size)       # adapted link masses (empty: adaptation off)
         for name, size in sizes.items():
             setattr(st, name, _float_array(size))
         self._sv = {name: _view(getattr(st, name)) for name in sizes}
@@ -513,6 +514,7 @@ class ControllerNode(ManagedLoopNode):
         self._sv["e_lambda"][:] = sc.e_lam
         self._sv["lambda_measured"][:] = sc.lam
         self._sv["tau"][:] = tau
+        self._sv["phi_hat"][:] = sc.phi_hat
         out = sc.out
         st = self._st
         st.rho = out["rho"].item(0)

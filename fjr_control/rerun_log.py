@@ -39,6 +39,7 @@ CONTROLLER_ARRAY_FIELDS = {
     "q2d": "independent", "q2d_dot": "independent", "e_p": "independent", "e_p_dot": "independent",
     "lambda_d": "index", "lambda_measured": "index", "lambda_tilde": "index", "e_lambda": "index",
     "s": "index", "z1_tilde": "joints", "z2_tilde": "joints", "tau_raw": "rotors", "tau": "rotors",
+    "phi_hat": "joints",          # the adapted link masses (docs/adaptation.md), by the joint that carries the link
 }
 CONTROLLER_SCALAR_FIELDS = ("rho", "v3", "compute_time_s", "status", "refused_states", "stale_events",
                             "deadline_misses")
