@@ -290,7 +290,9 @@ class MessageTable:
                     size = _SIZES[typ]
                     width = 1 if count is None else count
                     block = raw[fit, off:off + size * width].copy().view(_DTYPES[typ])
-                    cols[name] = (block.reshape(-1) if count is None else block.reshape(-1, count), count)
+                    if count == 0:                    # an empty array field (e.g. φ̂ with adaptation off)
+                        block = np.zeros((int(fit.sum()), 0), _DTYPES[typ])
+                    cols[name] = (block.reshape(-1) if count is None else block.reshape(len(block), count), count)
                 if fit.any() and self._agrees(cols, rows[fit]):
                     parts.append((rows[fit], cols))
                     rows = rows[~fit]
