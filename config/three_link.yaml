@@ -72,6 +72,9 @@
     dphi_bar: [0.3, 0.3, 0.3]
     dN_bar: [0.3, 0.3, 0.3]
     dw_bar: [1.0, 1.0, 1.0]
+    adaptation_gain: [1.0, 1.0, 1.0]     # online mass adaptation (off here): per-link entries for three links
+    link_mass_min: [0.1, 0.1, 0.1]
+    link_mass_max: [10.0, 10.0, 10.0]
     Lambda_lambda: [1.0]
     alpha: [1.0]
     reference:
