@@ -218,7 +218,12 @@ CONTROLLER_SCHEMA = Schema("controller", [
           "/diagnostics, no answer until it is re-activated (lifecycle deactivate → activate); the plant or "
           "driver brakes on its command watchdog.", min=1, max=1_000_000),
     Param("supervisor_window_s", "double", 1.0, "Supervision: the wall-time window of "
-          "supervisor_max_restarts; 0 = never give up.", min=0.0, max=3600.0, unit="s"),
+          "supervisor_max_restarts, and the stamp-time window of supervisor_max_missed_fraction; 0 = never "
+          "give up.", min=0.0, max=3600.0, unit="s"),
+    Param("supervisor_max_missed_fraction", "double", 0.5, "Supervision: more than this fraction of the "
+          "control periods (rate_hz) of the last supervisor_window_s unanswered, in steps shorter than "
+          "max_input_gap_s — the controller answers every few periods and the plant moves on: an overloaded "
+          "host — stops the controller as repeated re-starts do. 0 = off.", min=0.0, max=1.0),
     Param("max_constraint_residual", "double", 0.01, "Plausibility: a state whose joint angles put the end "
           "effector more than this off the surface (|σ(q)|, the constraint known exactly: Assumption 2) is "
           "refused. The simulated plant holds it to 1e-15; a real arm on a real surface within its calibration.",
@@ -248,7 +253,8 @@ LIVE_PARAMETERS = frozenset(
      "state_timeout_s", "wrench_max_age_s", "max_abs_joint_position", "max_abs_joint_velocity",
      "max_abs_force", "max_stamp_step_s", "min_partition_condition", "max_constraint_residual",
      "restart_position_error", "restart_force_error", "restart_after_s", "max_saturated_s", "max_input_gap_s",
-     "supervisor_max_restarts", "supervisor_window_s", "wrench.tare", "wrench.tool_mass"}
+     "supervisor_max_restarts", "supervisor_window_s", "supervisor_max_missed_fraction", "wrench.tare",
+     "wrench.tool_mass"}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith("reference.")}
     | {n for n in CONTROLLER_SCHEMA.by_name if n.startswith(("rigid_", "pdpi_"))})
 CONTROLLER_SCHEMA = CONTROLLER_SCHEMA.with_live(LIVE_PARAMETERS)

@@ -476,6 +476,7 @@ class ControllerNode(ManagedLoopNode):
     # -- the law ----------------------------------------------------------------------------
     def _answer(self, ns: int, entry: float) -> None:
         sc = self.sc
+        prev_ns = sc.last_ns if sc.answers else None
         c0 = time.perf_counter()
         try:
             tau = sc.answer(ns)
@@ -487,6 +488,10 @@ class ControllerNode(ManagedLoopNode):
             self._refuse(ns, sc.reason)
             return
         self._publish_command(tau, ns)
+        if self.sup.lateness(ns, prev_ns) is not None:     # chronic lateness: an overloaded host
+            self._give_up()
+            self.sc.reset()
+            return
         self._supervise(ns, tau)
         latency = time.perf_counter() - entry
         if latency > self._period:               # later than one period after its state's arrival
@@ -567,17 +572,22 @@ class ControllerNode(ManagedLoopNode):
         if cause is not None:
             self._restart(cause)
 
+    def _give_up(self) -> None:
+        """The supervisor stopped (``sup.stopped``): the safe command at the state just measured, status
+        STOPPED, then silence until re-activated."""
+        self._stops += 1
+        self._set_pending(None)
+        self.get_logger().error(f"supervisor: {self.sup.stopped}. Stopped: the safe command sent, no more "
+                                "answers until re-activated (lifecycle deactivate, then activate)")
+        self._publish_safe(max(self.sc.last_ns or 0, 0), STOPPED, current=True)
+
     def _restart(self, cause: str) -> bool:
         """Re-start the law from the next state (start blend), counted; True if the supervisor gave up
         (then the safe command has gone out, status STOPPED, and nothing is answered until re-activated)."""
         stop = self.sup.restart(cause)
         now = time.monotonic()
-        if stop:                                 # the safe command at the state just measured, then silence
-            self._stops += 1
-            self._set_pending(None)
-            self.get_logger().error(f"supervisor: {self.sup.stopped}. Stopped: the safe command sent, no more "
-                                    "answers until re-activated (lifecycle deactivate, then activate)")
-            self._publish_safe(max(self.sc.last_ns or 0, 0), STOPPED, current=True)
+        if stop:
+            self._give_up()
         self.sc.reset()
         if stop:
             return True

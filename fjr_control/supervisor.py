@@ -14,8 +14,11 @@ start blend (reference.py), counted with its cause:
 * a **new time base** or a **new reference** (decided by the node, counted here).
 
 **Giving up.** ``supervisor_max_restarts`` re-starts within ``supervisor_window_s`` of wall
-time mean the loop does not come back (an overloaded host, a law that cannot hold the
-task): the supervisor stops. The node then sends the safe command once, reports ERROR with
+time mean the loop does not come back (a law that cannot hold the task), and so does chronic
+lateness — more than ``supervisor_max_missed_fraction`` of the control periods of the last
+``supervisor_window_s`` (of stamp time) went by unanswered in steps shorter than a gap (an
+overloaded host: the controller answers every few periods and the plant moves on; a gap is a
+re-start's business): the supervisor stops. The node then sends the safe command once, reports ERROR with
 :attr:`Supervisor.stopped` as the reason, and answers nothing more until it is re-activated
 (lifecycle); the plant or driver brakes on its command watchdog.
 
@@ -56,10 +59,15 @@ class Supervisor:
         self.values = values
         self.max_gap_ns = round(values["max_input_gap_s"] * 1e9)
         self._window = collections.deque(maxlen=max(int(values["supervisor_max_restarts"]), 1))
+        self.period_ns = round(1e9 / values["rate_hz"])
+        self._steps: collections.deque = collections.deque()     # (stamp ns, periods, unanswered) per answer
+        self._periods = self._missed = 0
 
     def reset(self) -> None:
         """Forget the re-starts of the window and a stop: the controller is (re-)activated."""
         self._window = collections.deque(maxlen=self._window.maxlen)
+        self._steps = collections.deque()
+        self._periods = self._missed = 0
         self.stopped: str | None = None
         self._lost_since: float | None = None
         self._limit_since: float | None = None
@@ -78,6 +86,33 @@ class Supervisor:
         the wall clock did not (a garbage stamp, a plant's clock that jumped) is not a gap but a
         state that is not the next one — refused by the node, not a reason to re-start the law."""
         return last_answer is None or now - last_answer >= self.max_gap_ns * 1e-9
+
+    def lateness(self, ns: int, last_ns: int | None) -> str | None:
+        """After answering the state at ``ns`` (the previous answer's at ``last_ns``): the reason to stop
+        if chronic lateness is past its bound (and :attr:`stopped` set), else None."""
+        frac_max = self.values["supervisor_max_missed_fraction"]
+        window_ns = round(self.values["supervisor_window_s"] * 1e9)
+        if last_ns is None or ns <= last_ns or frac_max <= 0 or window_ns <= 0:
+            return None
+        step = ns - last_ns
+        if step > self.max_gap_ns:                 # a gap: re-started, not lateness
+            return None
+        periods = max(round(step / self.period_ns), 1)
+        self._steps.append((ns, periods, periods - 1))
+        self._periods += periods
+        self._missed += periods - 1
+        while self._steps and self._steps[0][0] <= ns - window_ns:
+            _, p, m = self._steps.popleft()
+            self._periods -= p
+            self._missed -= m
+        span = self._periods * self.period_ns
+        if span >= window_ns // 2 and self._missed > frac_max * self._periods:
+            self.stopped = (f"overload: {self._missed} of the last {self._periods} control periods "
+                            f"({100 * self._missed / self._periods:.0f} %) went unanswered "
+                            f"(supervisor_max_missed_fraction {frac_max:g} over supervisor_window_s "
+                            f"{self.values['supervisor_window_s']:g})")
+            return self.stopped
+        return None
 
     def after_answer(self, t: float, e_p: np.ndarray, lam_tilde: np.ndarray, tau: np.ndarray,
                      torque_limit: np.ndarray) -> str | None:

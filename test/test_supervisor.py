@@ -152,3 +152,55 @@ def test_a_gap_beyond_the_tolerance_is_restarted_and_converges():
     assert err_restart < 2 * err_none + 1e-3 and err_ride < 2 * err_none + 1e-3
     # within the tolerance nothing is re-started
     assert _gap_run(pv, cv, 0.04, supervise=True)[2] == 0
+
+
+def _answer_every(s: Supervisor, k: int, seconds: float, start_ns: int = 0) -> tuple[str | None, int]:
+    """Answers every k-th period at 1 kHz for ``seconds``: (the stop reason, the stamp it came at)."""
+    last = None
+    for ns in range(start_ns, start_ns + round(seconds * 1e9), k * 1_000_000):
+        why = s.lateness(ns, last)
+        if why is not None:
+            return why, ns
+        last = ns
+    return None, -1
+
+
+def test_chronic_lateness_stops_an_overloaded_loop():
+    v = values(rate_hz=1000.0, supervisor_window_s=1.0, supervisor_max_missed_fraction=0.5, max_input_gap_s=0.05)
+    assert _answer_every(Supervisor(v), 1, 5.0) == (None, -1)          # every period: healthy
+    assert _answer_every(Supervisor(v), 2, 5.0) == (None, -1)          # one in two missed: at the bound, not past
+    s = Supervisor(v)
+    why, at = _answer_every(s, 3, 5.0)                                 # two in three missed: an overloaded host
+    assert why is not None and why.startswith("overload") and s.stopped == why
+    assert at == pytest.approx(0.5e9, abs=3e6)                         # judged once half a window is in
+    # gaps beyond max_input_gap_s are the re-start's business, not lateness
+    assert _answer_every(Supervisor(v), 100, 20.0) == (None, -1)
+    # off
+    off = values(rate_hz=1000.0, supervisor_max_missed_fraction=0.0)
+    assert _answer_every(Supervisor(off), 5, 3.0) == (None, -1)
+    # re-activation forgets the window
+    s.reset()
+    assert s.stopped is None and _answer_every(s, 1, 2.0, start_ns=10**10) == (None, -1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(steps=st.lists(st.integers(1, 60), min_size=1, max_size=400), frac=st.floats(0.05, 0.95))
+def test_lateness_rule_matches_its_statement(steps, frac):
+    """Stopped exactly when, over the answers of the last second (stamp time), the unanswered periods in
+    steps ≤ 50 exceed frac of those steps' periods, once half a second of them is in."""
+    v = values(rate_hz=1000.0, supervisor_window_s=1.0, supervisor_max_missed_fraction=frac, max_input_gap_s=0.05)
+    s = Supervisor(v)
+    ns, last, hist = 0, None, []
+    for k in steps:
+        ns += k * 1_000_000
+        why = s.lateness(ns, last)
+        if last is not None and k <= 50:
+            hist.append((ns, k))
+        recent = [(t, p) for t, p in hist if t > ns - 1_000_000_000]
+        periods = sum(p for _, p in recent)
+        missed = sum(p - 1 for _, p in recent)
+        expected = last is not None and k <= 50 and periods * 1_000_000 >= 500_000_000 and missed > frac * periods
+        assert (why is not None) == expected
+        if why is not None:
+            break
+        last = ns
