@@ -18,7 +18,9 @@ import subprocess
 import time
 from pathlib import Path
 
-from conftest import REPO, START_TIMEOUT
+from conftest import REPO
+
+START_TIMEOUT = 60.0          # a node's start-up (imports, compiled code) on a slow host
 
 SECTION = "## Run it here, one terminal per node"
 
