@@ -14,6 +14,7 @@
 #   make fuzz       the long malformed-traffic test of both nodes on a live loop
 #   make faults     the realtime fault rows that depend on the load (left out of make test)
 #   make study-tasks  every controller on every task of the family (bench/study_tasks.py)
+#   make pictures   the figures in docs/ from today's code (the lockstep demo)
 #   make clean      remove build/ install/ log/
 #   make distclean  clean, and remove .venv
 
@@ -119,6 +120,13 @@ MODE ?=
 demo: build
 	@echo "==> demo: $(DEMO_CONFIG)$(if $(MODE), ($(MODE)),)"
 	@source tools/env.sh && python -m fjr_control.demo --config $(DEMO_CONFIG) --out out $(if $(MODE),--mode $(MODE),)
+
+# The figures in docs/ from today's code: the paper scenario in lockstep (repeatable), its PNGs copied.
+# (docs/rerun_viewer.png, the viewer's screenshot, is not remade here: it needs a browser.)
+.PHONY: pictures
+pictures: build
+	@source tools/env.sh && python -m fjr_control.demo --config $(DEMO_CONFIG) --out out/pictures --mode lockstep
+	@cp out/pictures/figures/*.png docs/ && echo "==> pictures: docs/*.png from out/pictures/figures"
 
 clean:
 	rm -rf build install log

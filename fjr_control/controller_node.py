@@ -63,6 +63,7 @@ REFUSED = ControllerState.STATUS_REFUSED
 STALE = ControllerState.STATUS_STALE
 SATURATED = ControllerState.STATUS_SATURATED
 STOPPED = ControllerState.STATUS_STOPPED
+WAITING = ControllerState.STATUS_WAITING
 
 def _float_array(n: int) -> array.array:
     return array.array("d", bytes(8 * n))
@@ -674,6 +675,12 @@ class ControllerNode(ManagedLoopNode):
         quiet = now - self._last_valid_wall
         if quiet > v["state_timeout_s"]:
             self._stale = True
+            topic = self.resolve_topic_name(v["joint_states_topic"])
+            if self.count_publishers(topic) == 0:    # the plant or driver ended (a clean end is not a fault)
+                self.get_logger().info(f"no publisher on {topic} any more (the plant or driver ended): waiting "
+                                       "for states")
+                self._publish_safe(self.sc.last_ns or 0, WAITING, command=False)
+                return
             self._stale_events += 1
             self.get_logger().warning(
                 f"stale: no accepted joint state for {quiet:.3f} s (state_timeout_s {v['state_timeout_s']:g}); "

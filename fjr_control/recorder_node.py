@@ -45,7 +45,7 @@ from fjr_plant.description import ROBOT_DESCRIPTION, check_robot_description
 from fjr_common.ros_params import (EXIT_BAD_PARAMETERS, check_yaml_syntax, declare_schema_parameters,
                                   exit_bad_start)
 
-from .bag import BagWriter
+from .bag import CONFIG_ATTACHMENT, BagWriter
 from .rerun_log import CONTROLLER_ARRAY_FIELDS, Geometry, RunLogger, make_blueprint, stamp_ns
 from .viewer import spawn_viewer
 
@@ -183,7 +183,9 @@ def open_recording(v: dict, blueprint) -> rr.RecordingStream:
 class RecorderNode(Node):
     """Node ``recorder``: see the module docstring."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, *, config: bytes | None = None, **kwargs):
+        """``config``: the parameter file the run was started with, attached to the bag (``fjr-report``
+        then needs no ``--config``)."""
         super().__init__("recorder", **kwargs)
         v = self.values = declare_schema_parameters(self, RECORDER_SCHEMA)
         self.geo = Geometry.from_description(v)
@@ -233,7 +235,8 @@ class RecorderNode(Node):
         if v["bag_path"]:
             type_names = {k: f"{t.__module__.split('.')[0]}/msg/{t.__name__}" for k, t in types.items()}
             try:
-                self.bag = BagWriter(v["bag_path"], {self.subs[k].topic_name: type_names[k] for k in self.subs})
+                self.bag = BagWriter(v["bag_path"], {self.subs[k].topic_name: type_names[k] for k in self.subs},
+                                     attachments={CONFIG_ATTACHMENT: config} if config is not None else None)
             except OSError as e:
                 raise ParameterError(f"recorder: parameter 'bag_path': cannot write {v['bag_path']!r}: "
                                      f"{e.strerror or e}") from None
@@ -481,7 +484,8 @@ def run(args: list[str] | None = None) -> int:
     node = None
     try:
         try:
-            node = RecorderNode()
+            files = [b for a, b in zip(argv, argv[1:]) if a == "--params-file"]   # the run's config (the last)
+            node = RecorderNode(config=Path(files[-1]).read_bytes() if files else None)
         except ParameterError as e:
             return _fail(e)
         from fjr_common.rt_loop import apply_realtime, freeze_gc
