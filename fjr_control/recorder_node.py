@@ -176,6 +176,11 @@ def open_recording(v: dict, blueprint) -> rr.RecordingStream:
     except Exception as e:  # noqa: BLE001
         name = "path" if "save" in kinds and "connect" not in kinds else "sink"
         raise ParameterError(f"recorder: parameter '{name}': cannot open the sinks: {e}") from None
+    if "save" in kinds and not v["rrd_footer"]:   # Rerun's own WARN about it came just before: say why
+        print(f"[INFO] [recorder]: {path}: written without Rerun's footer (rrd_footer false: its chunk "
+              "manifest would grow in memory for the whole run); the viewer reads the file all the same, and "
+              "`rerun rrd optimize` adds one afterwards", file=sys.stderr,
+              flush=True)
     return rec
 
 
