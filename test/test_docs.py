@@ -67,7 +67,7 @@ def test_parameter_tables_are_well_formed():
 
 # Files being rewritten on another branch that still carry such references; each leaves this set when
 # it is repointed (the test fails while a listed file is already clean, so the set cannot go stale).
-PENDING = {"README.md"}
+PENDING: set[str] = set()
 
 DEAD_END = re.compile(r"shared/(notes|design|paper)|\.\./shared|control_law\.md|issue #\d", re.I)
 
