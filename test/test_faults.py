@@ -650,13 +650,16 @@ def sim_time_run(ros_domain, ros_env, tmp_path_factory):
     procs = Procs(ros_env, d)
     probe = RosProbe(ros_domain, "simtime_probe")
     try:
-        mon, ctrl, rec, plant = start_recorded_loop(procs, probe, d, controller={"use_sim_time": "true"})
+        mon, ctrl, rec, plant = start_recorded_loop(procs, probe, d, controller={"use_sim_time": "true"},
+                                                    plant={"duration_s": 3.0})
         no_clock = probe.node.count_publishers("/clock") == 0
-        assert probe.spin_until(lambda: sim_now(mon) >= 3.0, 15.0), procs.logs()
-        assert plant.stop(signal.SIGINT) == 0, procs.logs()
-        probe.spin_for(0.3)
-        assert ctrl.stop(signal.SIGINT) == 0, procs.logs()
+        # the plant ends itself after 3 s of sim time, once every reliable reader has acknowledged
+        # its states (a SIGINT would take its writers' history with it on a host that starves the recorder)
+        assert plant.wait(timeout=120) == 0, procs.logs()
+        # the recorder first, while the controller is there to resend what a starved recorder has not
+        # taken yet (a reliable writer's history goes with its process), then the controller
         assert rec.stop(signal.SIGINT, timeout=15.0) == 0, procs.logs()
+        assert ctrl.stop(signal.SIGINT) == 0, procs.logs()
         yield dict(bag=Bag(d / "run.mcap"), log=ctrl.stdout + ctrl.stderr, no_clock=no_clock)
     finally:
         procs.kill_all()
@@ -677,8 +680,10 @@ def test_use_sim_time_true_against_realtime_plant_still_answers(sim_time_run):
     odd = [(m.sequence, m.status, stamp_ns(m)) for m in st if stamp_ns(m) not in js_stamps]
     assert not odd and all(int(x) in js_stamps for x in bag.labels), (odd[:5], len(odd))
     _ep, _lt, ok = errors(st)
-    # answered: every ~/state but the load's (refusals for a missing wrench, stale events)
-    assert ok.sum() >= len(st) - st[-1].refused_states - st[-1].stale_events
+    # answered: every ~/state but the load's (refusals for a missing wrench, stale events) and the
+    # controller's word that the plant has left (WAITING, once its publisher is gone)
+    waiting = sum(m.status == ControllerState.STATUS_WAITING for m in st)
+    assert ok.sum() >= len(st) - st[-1].refused_states - st[-1].stale_events - waiting
     # how fast it answers: ~/state per second of sim time, and the answer latency (command publish
     # − the answered state's publish, wall)
     pub = dict(zip(bag.stamps.tolist(), bag.cs_pub))

@@ -218,8 +218,14 @@ def test_a_safe_stop_and_a_lost_message_are_not_ok(demo, tmp_path, capsys):
     assert any("missing from the bag" in p and "'joint_states': 1" in p for p in s["problems"]), s["problems"]
 
 
-def test_a_bag_without_config_needs_config(demo):
-    p = run_report(demo["bag"], "-o", demo["out"] / "no_config")
+def test_the_recorders_bag_carries_its_config_and_one_without_needs_config(demo, tmp_path):
+    from fjr_control.bag import CONFIG_ATTACHMENT, read_bag
+
+    assert read_bag(demo["bag"]).attachment_text(CONFIG_ATTACHMENT)     # the recorder attached its file
+    bare = tmp_path / "bare.mcap"
+    write_bag(demo["bag"], bare)                                         # the same messages, no attachment
+    assert read_bag(bare).attachment_text(CONFIG_ATTACHMENT) is None
+    p = run_report(bare, "-o", demo["out"] / "no_config")
     assert p.returncode == 2, p.stdout + p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("fjr-report: ") and "--config" in lines[0], p.stderr
