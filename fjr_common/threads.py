@@ -21,8 +21,8 @@ __all__ = ["POOL_VARIABLES", "blas_threads", "limit_numeric_threads"]
 POOL_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def _openblas() -> list[tuple[ctypes.CDLL, str]]:
-    """The OpenBLAS libraries mapped into this process, with their symbol prefix."""
+def _openblas() -> list[tuple[ctypes.CDLL, str, str]]:
+    """The OpenBLAS libraries mapped into this process, with their symbol prefix and suffix."""
     try:
         maps = open("/proc/self/maps").read()
     except OSError:                              # not Linux: nothing to find this way
